@@ -1,0 +1,67 @@
+"""Loads the MJCF scene (mjcf/scene.xml) in the monochrome or polychrome station variant."""
+
+from __future__ import annotations
+
+import hashlib
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from marxbot_mj import constants as C
+
+
+def mjcf_dir() -> Path:
+    """The folder holding the MJCF files, installed (`marxbot_mj.mjcf`) or in a source tree."""
+    try:
+        installed = Path(str(resources.files("marxbot_mj.mjcf")))
+        if (installed / "marxbot.xml").exists():
+            return installed
+    except ModuleNotFoundError:
+        pass
+    return Path(__file__).resolve().parent.parent / "mjcf"
+
+
+def check_station(station: str) -> str:
+    if station not in C.STATIONS:
+        raise ValueError(f"unknown station {station!r}: choose one of {', '.join(C.STATIONS)}")
+    return station
+
+
+def build_spec(station: str = "poly") -> mujoco.MjSpec:
+    """The scene with the station in the given colouring ('mono' or 'poly') and one marXbot."""
+    check_station(station)
+    scene = mujoco.MjSpec.from_file(str(mjcf_dir() / "scene.xml"))
+    if station == "mono":
+        for name in C.STATION_GEOMS:
+            scene.geom(name).material = C.STATION_MONO_MATERIAL
+    return scene
+
+
+def build_model(station: str = "poly", *, rangefinders: bool = True) -> mujoco.MjModel:
+    """The compiled scene. Without `rangefinders` the 180 MJCF rangefinder sensors are left out:
+    the batched runner casts the scan itself once per control step instead of every substep."""
+    spec = build_spec(station)
+    if not rangefinders:
+        for sensor in list(spec.sensors):
+            if sensor.type == mujoco.mjtSensor.mjSENS_RANGEFINDER:
+                spec.delete(sensor)
+    return spec.compile()
+
+
+def model_hash(model: mujoco.MjModel) -> str:
+    """SHA-256 of the compiled model's MJB: names the exact physics a dataset was made with."""
+    buffer = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
+    mujoco.mj_saveModel(model, None, buffer)
+    return hashlib.sha256(buffer.tobytes()).hexdigest()
+
+
+def resting_height(model: mujoco.MjModel) -> float:
+    """Height of the robot's root when it rests on the floor (contacts are soft, so below 0)."""
+    data = mujoco.MjData(model)
+    root = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, C.ROOT_JOINT)]
+    data.qpos[root : root + 2] = (C.FLOOR_HALF_SIZE - 1.0, C.FLOOR_HALF_SIZE - 1.0)  # clear of all
+    for _ in range(int(round(0.5 / model.opt.timestep))):
+        mujoco.mj_step(model, data)
+    return float(data.qpos[root + 2])

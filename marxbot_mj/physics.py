@@ -1,0 +1,105 @@
+"""dm_control Physics for the marXbot scene, with read-only helpers named after the domain."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+from dm_control import mujoco as dm_mujoco
+from dm_control.mujoco import wrapper
+
+from marxbot_mj import constants as C
+from marxbot_mj import scanner
+from marxbot_mj.model import build_model, resting_height
+
+
+def yaw_from_quat(quat: np.ndarray) -> np.ndarray:
+    """Heading (rad) of (..., 4) MuJoCo quaternions (w, x, y, z) of a body kept level."""
+    w, x, y, z = np.moveaxis(np.asarray(quat), -1, 0)
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
+    """Angle wrapped to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def check_pose(x: float, y: float, yaw: float, name: str = "pose") -> None:
+    values = np.asarray([x, y, yaw], dtype=np.float64)
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"{name} must be finite (x, y, yaw), got {tuple(values)}")
+    if max(abs(x), abs(y)) > C.FLOOR_HALF_SIZE:
+        raise ValueError(
+            f"{name} ({x:.3f}, {y:.3f}) is off the floor: |x| and |y| must be at most "
+            f"{C.FLOOR_HALF_SIZE} m"
+        )
+
+
+class Physics(dm_mujoco.Physics):
+    """The scene with one marXbot. Poses are (x, y, yaw) in the station (= world) frame."""
+
+    @classmethod
+    def load(cls, station: str = "poly") -> Physics:
+        return cls.from_model(wrapper.MjModel(build_model(station)))
+
+    def _ids(self) -> dict[str, int]:
+        # Looked up once per physics; dm_control reloads keep the same model layout.
+        if not hasattr(self, "_id_cache"):
+            m = self.model.ptr
+            obj = mujoco.mjtObj
+            self._id_cache = {
+                "body": mujoco.mj_name2id(m, obj.mjOBJ_BODY, C.ROBOT_BODY),
+                "root_qpos": m.jnt_qposadr[mujoco.mj_name2id(m, obj.mjOBJ_JOINT, C.ROOT_JOINT)],
+                "root_qvel": m.jnt_dofadr[mujoco.mj_name2id(m, obj.mjOBJ_JOINT, C.ROOT_JOINT)],
+                "scanner": mujoco.mj_name2id(m, obj.mjOBJ_SITE, C.SCANNER_SITE),
+            }
+            self._rest_z = resting_height(m)
+            self._colours = scanner.geom_colours(m)
+        return self._id_cache
+
+    def robot_pose(self) -> np.ndarray:
+        """(3,) x, y (m), yaw (rad)."""
+        ids = self._ids()
+        qpos = self.data.qpos[ids["root_qpos"] : ids["root_qpos"] + 7]
+        return np.array([qpos[0], qpos[1], float(yaw_from_quat(qpos[3:7]))])
+
+    def set_robot_pose(self, x: float, y: float, yaw: float) -> None:
+        """Place the robot level on the floor at rest; raises ValueError for a pose off it."""
+        check_pose(x, y, yaw)
+        ids = self._ids()
+        q, v = ids["root_qpos"], ids["root_qvel"]
+        self.data.qpos[q : q + 7] = [x, y, self._rest_z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        self.data.qvel[:] = 0.0
+        self.data.act[:] = 0.0
+        self.data.ctrl[:] = 0.0
+        mujoco.mj_forward(self.model.ptr, self.data.ptr)
+
+    def wheel_speeds(self) -> np.ndarray:
+        """(2,) left, right rim speeds (m/s) measured at the wheel joints."""
+        return self.named.data.qvel[[C.LEFT_WHEEL_JOINT, C.RIGHT_WHEEL_JOINT]] * C.WHEEL_RADIUS
+
+    def robot_height(self) -> float:
+        return float(self.data.qpos[self._ids()["root_qpos"] + 2])
+
+    def robot_tilt(self) -> float:
+        """Angle (rad) between the robot's up axis and the world's."""
+        zz = self.data.xmat[self._ids()["body"]][8]
+        return float(math.acos(min(1.0, max(-1.0, zz))))
+
+    def touches_station(self) -> bool:
+        """Whether the robot touched the station in the last substep (contact sensor)."""
+        return bool(self.named.data.sensordata[C.STATION_CONTACT_SENSOR][0] > 0)
+
+    def scan(self) -> tuple[np.ndarray, np.ndarray]:
+        """The scanner's readings: distance (180,) float32 in m, colour (180, 3) float32."""
+        ids = self._ids()
+        origin = self.data.site_xpos[ids["scanner"]].copy()
+        directions = scanner.ray_directions(self.robot_pose()[2])
+        geom_id = np.zeros(C.SCAN_RAYS, dtype=np.int32)
+        distance = np.zeros(C.SCAN_RAYS, dtype=np.float64)
+        mujoco.mj_multiRay(
+            self.model.ptr, self.data.ptr, origin, directions.reshape(-1), None, True,
+            ids["body"], geom_id, distance, None, C.SCAN_RAYS, C.SCAN_RANGE,
+        )
+        return scanner.scan_from_hits(distance, geom_id, self._colours)

@@ -47,8 +47,9 @@ STEP_KEYS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "station_contact": ((), "bool", "the robot touches the station at this step"),
 }
 RUN_KEYS: dict[str, tuple[tuple[int, ...], str, str]] = {
-    "seed": ((), "uint64", "entropy of the run's SeedSequence"),
+    "seed": ((), "uint64", "first word of SeedSequence(seed).spawn(runs)[i].generate_state"),
     "initial_pose": ((3,), "float64", "x, y, yaw at reset"),
+    "final_pose": ((3,), "float64", "x, y, yaw after the run's last command"),
     "goal_pose": ((3,), "float64", "x, y, yaw of the goal"),
     "reached": ((), "bool", "the goal was reached within the step limit"),
     "steps_to_goal": ((), "int32", "control steps until first reached, -1 if never"),

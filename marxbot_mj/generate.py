@@ -1,0 +1,211 @@
+"""Expert rollouts into a dataset: seeded per run, in blocks on all cores, resumable."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marxbot_mj import constants as C
+from marxbot_mj.batch import BatchRunner, Policy, RunnerConfig
+from marxbot_mj.dataset import DatasetWriter, split_assignment
+from marxbot_mj.expert import ExpertConfig
+from marxbot_mj.model import check_station, model_hash
+from marxbot_mj.tasks import TASKS, sample_goal, sample_initial_pose
+
+INITIAL_POSES = ("uniform", "demo-circle", "demo-various")
+
+# Demo poses relative to the goal (REFERENCE.md): (r, bearing from the goal, absolute heading).
+_DEMO_CIRCLE = [(2.0, k * 2 * math.pi / 10, k * 2 * math.pi / 10 - math.pi / 2) for k in range(10)]
+_G = C.FIXED_GOAL[0]
+_DEMO_VARIOUS = list(
+    zip(
+        (_G, _G, 2 * _G, 2 * _G, 2 * _G, 2.0, 2.0),
+        (math.pi, -math.pi / 12, 3 * math.pi / 4, math.pi, 5 * math.pi / 4, -math.pi / 4, 7 * math.pi / 8),
+        (0.0, math.pi / 2, 5 * math.pi / 4, 0.0, math.pi / 2, -math.pi / 6, -math.pi / 6),
+        strict=True,
+    )
+)
+DEMO_POSES = {"demo-circle": _DEMO_CIRCLE, "demo-various": _DEMO_VARIOUS}
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    task: str = "fixed_goal"
+    station: str = "mono"
+    runs: int = 2000  # paper
+    seed: int = 0
+    initial_poses: str = "uniform"
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    wheel_noise: float = 0.0
+    block: int = 500  # runs simulated together; does not change the result
+
+    def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(f"unknown task {self.task!r}: choose one of {', '.join(TASKS)}")
+        check_station(self.station)
+        if self.initial_poses not in INITIAL_POSES:
+            raise ValueError(
+                f"unknown initial poses {self.initial_poses!r}: choose one of {', '.join(INITIAL_POSES)}"
+            )
+        if isinstance(self.runs, bool) or not isinstance(self.runs, int) or self.runs < 1:
+            raise ValueError(f"runs must be a positive integer, got {self.runs!r}")
+        if self.initial_poses in DEMO_POSES and self.runs != len(DEMO_POSES[self.initial_poses]):
+            raise ValueError(
+                f"{self.initial_poses} has {len(DEMO_POSES[self.initial_poses])} poses: "
+                f"pass --runs {len(DEMO_POSES[self.initial_poses])}"
+            )
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if self.block < 1:
+            raise ValueError(f"block must be positive, got {self.block}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def for_demo(cls, initial_poses: str, **kwargs: Any) -> GenerateConfig:
+        return cls(initial_poses=initial_poses, runs=len(DEMO_POSES[initial_poses]), **kwargs)
+
+
+def run_seeds(config: GenerateConfig) -> list[np.random.SeedSequence]:
+    return np.random.SeedSequence(config.seed).spawn(config.runs)
+
+
+def draw_runs(config: GenerateConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Initial and goal poses (runs, 3) each, every run from its own seed."""
+    initial, goals = np.empty((config.runs, 3)), np.empty((config.runs, 3))
+    for i, seq in enumerate(run_seeds(config)):
+        random = np.random.RandomState(np.random.MT19937(seq))
+        goals[i] = sample_goal(config.task, random)
+        if config.initial_poses == "uniform":
+            initial[i] = sample_initial_pose(goals[i], random)
+        else:
+            r, bearing, heading = DEMO_POSES[config.initial_poses][i]
+            initial[i] = [goals[i, 0] + r * math.cos(bearing), goals[i, 1] + r * math.sin(bearing), heading]
+    initial[:, 2] = (initial[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    return initial, goals
+
+
+def make_runner(config: GenerateConfig, threads: int) -> BatchRunner:
+    runner_config = RunnerConfig(station=config.station, wheel_noise=config.wheel_noise, threads=threads)
+    return BatchRunner(runner_config, min(config.block, config.runs), config.expert)
+
+
+def versions() -> dict[str, str]:
+    names = ("marxbot-mj", "mujoco", "dm-control", "numpy", "zarr")
+    return {n: metadata.version(n) for n in names}
+
+
+def flatten(records: dict[str, np.ndarray], lengths: np.ndarray) -> dict[str, np.ndarray]:
+    """Time-major block records (T, N, ...) to runs back to back (sum(lengths), ...)."""
+    return {
+        key: np.concatenate([value[: lengths[i], i] for i in range(len(lengths))])
+        for key, value in records.items()
+    }
+
+
+def generate(
+    config: GenerateConfig,
+    out: str | Path,
+    *,
+    threads: int = 0,
+    overwrite: bool = False,
+    policy: Policy | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Write the dataset to `out` (resuming a partial one) and return the summary."""
+    from tqdm import tqdm
+
+    started = time.perf_counter()
+    initial, goals = draw_runs(config)
+    splits = split_assignment(config.runs, config.seed)
+    run_state = np.array([s.generate_state(1, np.uint64)[0] for s in run_seeds(config)])
+    runner = make_runner(config, threads)
+    attrs = {"config": config.to_dict(), "versions": versions(), "model_hash": model_hash(runner.model)}
+    writer = DatasetWriter(out, attrs, overwrite=overwrite)
+    done = writer.completed_runs
+    bar = tqdm(total=config.runs, initial=done, unit="run", disable=not progress, desc="generate")
+    simulated = 0
+    for start in range(done, config.runs, config.block):
+        ids = np.arange(start, min(start + config.block, config.runs))
+        noise_seeds = [np.random.SeedSequence([config.seed, int(i), 1]) for i in ids]
+        finished = [0]
+
+        def on_step(n_active: int, n=len(ids), finished=finished) -> None:
+            bar.update(n - n_active - finished[0])
+            finished[0] = n - n_active
+
+        records, runs = runner.run(initial[ids], goals[ids], policy, noise_seeds, on_step)
+        bar.update(len(ids) - finished[0])
+        lengths = runs["length"]
+        simulated += int(lengths.sum())
+        steps = flatten(records, lengths)
+        steps["goal_pose"] = np.repeat(goals[ids], lengths, axis=0)
+        writer.append(
+            steps,
+            {
+                "length": lengths,
+                "seed": run_state[ids],
+                "initial_pose": initial[ids],
+                "goal_pose": goals[ids],
+                "reached": runs["reached"],
+                "steps_to_goal": runs["steps_to_goal"],
+                "split": splits[ids],
+                "final_pose": runs["final_pose"],
+            },
+        )
+    bar.close()
+    summary = summarize(out, time.perf_counter() - started, simulated)
+    writer.finish(summary)
+    Path(out, "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def summarize(out: str | Path, wall_seconds: float, simulated_steps: int) -> dict[str, Any]:
+    from marxbot_mj.dataset import Dataset
+
+    ds = Dataset.open(out)
+    reached = ds.runs["reached"]
+    steps = ds.runs["steps_to_goal"][reached]
+    contact = ds.steps(keys=["station_contact"])["station_contact"]
+    touched = np.zeros(ds.num_runs, bool)
+    np.logical_or.at(touched, ds.step_run_index(), contact)
+    return {
+        "runs": ds.num_runs,
+        "samples": ds.num_steps,
+        "samples_per_split": {
+            name: int(np.sum(np.diff(np.concatenate([[0], ds.episode_ends]))[ds.runs["split"] == code]))
+            for code, name in enumerate(("train", "validation", "test"))
+        },
+        "reached_fraction": float(reached.mean()),
+        "steps_to_goal": {
+            "median": float(np.median(steps)) if len(steps) else None,
+            "min": int(steps.min()) if len(steps) else None,
+            "max": int(steps.max()) if len(steps) else None,
+        },
+        "station_contact_fraction": float(touched.mean()),
+        "wall_seconds": round(wall_seconds, 2),
+        "control_steps_per_s": round(simulated_steps / wall_seconds, 1) if simulated_steps else None,
+    }
+
+
+EXPERTS = ("paper", "clearance")
+
+
+def expert_config(name: str, task: str) -> ExpertConfig:
+    """The paper's law ('paper') or ours ('clearance': detours round the station, Task 1 only).
+
+    The reverse gear is Task 1's trick; Task 2 runs without it, as in the paper.
+    """
+    if name not in EXPERTS:
+        raise ValueError(f"unknown expert {name!r}: choose one of {', '.join(EXPERTS)}")
+    fixed = task == "fixed_goal"
+    ours = name == "clearance" and fixed
+    return ExpertConfig(reverse_gear=fixed, detour=ours, reverse_when_facing=ours)

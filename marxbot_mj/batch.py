@@ -8,9 +8,9 @@ of the others and of the thread count, so one seed reproduces a dataset bit for 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import mujoco
 import mujoco.batch
@@ -38,6 +38,9 @@ class BatchObservation:
 
 
 class Policy(Protocol):
+    """Drives N slots. `reset(n)` once per batch; an optional `reset_slots(slots)` is called when
+    new runs start in those slots (for policies with per-run state)."""
+
     def reset(self, n_runs: int) -> None: ...
 
     def __call__(self, obs: BatchObservation) -> np.ndarray: ...  # (N, 2) m/s
@@ -60,10 +63,6 @@ class RunnerConfig:
             raise ValueError(f"wheel_noise must be in [0, 1), got {self.wheel_noise}")
         if self.threads < 0:
             raise ValueError(f"threads must be >= 0 (0 = all cores), got {self.threads}")
-
-
-# Per-step records of a batch: name -> (N, max_steps, ...) arrays; see dataset.STEP_KEYS.
-Records = dict[str, np.ndarray]
 
 
 class BatchRunner:
@@ -107,50 +106,51 @@ class BatchRunner:
         )
         return scanner.scan_from_hits(distance, geom_id, self._colours)
 
+    def _start(self, slots: np.ndarray, poses: np.ndarray) -> None:
+        """Reset whole MjData rows (warm starts included, so a run never depends on its slot)
+        and place the robots at rest."""
+        self.batch.reset(slots, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        q = self._q
+        self.qpos[slots] = self.model.qpos0
+        self.qpos[slots, q : q + 3] = np.column_stack([poses[:, :2], np.full(len(slots), self._rest_z)])
+        yaw = poses[:, 2]
+        self.qpos[slots, q + 3 : q + 7] = np.column_stack(
+            [np.cos(yaw / 2), np.zeros(len(slots)), np.zeros(len(slots)), np.sin(yaw / 2)]
+        )
+        self.qvel[slots] = 0.0
+        self.ctrl[slots] = 0.0
+        self.batch.forward(slots)
+
     def run(
         self,
         initial_poses: np.ndarray,
         goal_poses: np.ndarray,
         policy: Policy | None = None,
-        noise_seeds: np.ndarray | None = None,
-        on_step: Callable[[int], None] | None = None,
-    ) -> tuple[Records, dict[str, np.ndarray]]:
-        """Run a block of runs to their end. Returns per-step records and per-run results.
+        noise_seeds: list[np.random.SeedSequence] | None = None,
+    ) -> Iterator[tuple[int, dict[str, np.ndarray], dict[str, Any]]]:
+        """Run every run to its end, yielding `(run, steps, result)` as each finishes.
 
-        `policy` None drives with the expert itself. Records are time-major, (max_steps, N, ...),
-        so each step's write is one contiguous block; rows at and after `length[i]` of run i
-        are undefined.
+        Continuous batching: a slot whose run ends takes the next run at once, so the batch stays
+        full. Runs finish out of order. `steps` holds the run's per-step arrays (length, ...);
+        `result` its length, steps_to_goal (-1 never), reached and final_pose. `policy` None drives
+        with the expert itself.
         """
-        n = len(initial_poses)
-        if not 0 < n <= self.capacity:
-            raise ValueError(f"a block holds 1 to {self.capacity} runs, got {n}")
+        n_runs = len(initial_poses)
+        if n_runs == 0:
+            return
         for pose in initial_poses:
             check_pose(*pose, name="initial pose")
-        cfg = self.config
+        cfg, T = self.config, self.config.max_steps
+        n = min(self.capacity, n_runs)
         expert = Expert(self.expert_config)
         expert.reset(n)
         if policy is not None:
             policy.reset(n)
-        rngs = [np.random.default_rng(s) for s in noise_seeds] if cfg.wheel_noise else None
-
-        self.batch.reset()
-        self.qpos[:n] = self.model.qpos0
-        q = self._q
-        self.qpos[:n, q : q + 3] = np.column_stack([initial_poses[:, :2], np.full(n, self._rest_z)])
-        yaw = initial_poses[:, 2]
-        self.qpos[:n, q + 3 : q + 7] = np.column_stack(
-            [np.cos(yaw / 2), np.zeros(n), np.zeros(n), np.sin(yaw / 2)]
-        )
-        self.qvel[:n] = 0.0
-        self.ctrl[:n] = 0.0
-        ids = np.arange(n)
-        self.batch.forward(ids)
-
-        T = cfg.max_steps
-        rec: Records = {
+        rec = {
             "scan_distance": np.empty((T, n, C.SCAN_RAYS), np.float32),
             "scan_colour": np.empty((T, n, C.SCAN_RAYS, 3), np.float32),
             "robot_pose": np.empty((T, n, 3)),
+            "goal_pose": np.empty((T, n, 3)),
             "expert_command": np.empty((T, n, 2), np.float32),
             "expert_command_clamped": np.empty((T, n, 2), np.float32),
             "applied_command": np.empty((T, n, 2), np.float32),
@@ -159,55 +159,83 @@ class BatchRunner:
             "goal_reached": np.zeros((T, n), bool),
             "station_contact": np.zeros((T, n), bool),
         }
-        length = np.full(n, T, dtype=np.int64)
+        run_of = np.full(n, -1)  # run index held by each slot, -1 when empty
+        t = np.zeros(n, dtype=np.int64)  # control steps taken by each slot's run
         first_reached = np.full(n, -1, dtype=np.int64)
-        active = np.ones(n, dtype=bool)
-        goal_obs = goal_observation(goal_poses)
+        goals = np.zeros((n, 3))
         contact = np.zeros(n, bool)
-        for t in range(T):
+        rngs: list[np.random.Generator | None] = [None] * n
+        next_run = 0
+
+        def fill(slots: np.ndarray) -> None:
+            nonlocal next_run
+            slots = slots[: max(0, n_runs - next_run)]
+            if len(slots) == 0:
+                return
+            runs = np.arange(next_run, next_run + len(slots))
+            next_run += len(slots)
+            run_of[slots], t[slots], first_reached[slots] = runs, 0, -1
+            goals[slots], contact[slots] = goal_poses[runs], False
+            for slot, run in zip(slots, runs, strict=True):
+                rngs[slot] = np.random.default_rng(noise_seeds[run]) if cfg.wheel_noise else None
+            expert.reset_slots(slots)
+            if policy is not None and hasattr(policy, "reset_slots"):
+                policy.reset_slots(slots)
+            self._start(slots, initial_poses[runs])
+
+        fill(np.arange(n))
+        while (run_of >= 0).any():
+            active = run_of >= 0
             rows = np.flatnonzero(active)
+            tr = t[rows]
             poses = self.poses(n)
-            distance = rec["scan_distance"][t]
-            colour = rec["scan_colour"][t]
+            distance, colour = np.zeros((n, C.SCAN_RAYS), np.float32), np.zeros((n, C.SCAN_RAYS, 3), np.float32)
             distance[rows], colour[rows] = self.scan(rows, poses[rows])
-            pos_err, head_err = pose_errors(poses, goal_poses)
+            pos_err, head_err = pose_errors(poses, goals)
             reached = goal_reached(pos_err, head_err)
             newly = reached & (first_reached < 0) & active
-            first_reached[newly] = t
-            raw, clamped = expert(poses, goal_poses, active)
+            first_reached[newly] = t[newly]
+            raw, clamped = expert(poses, goals, active)
             if policy is None:
                 command = clamped.astype(np.float64)
             else:
-                obs = BatchObservation(distance, colour, goal_obs, poses, goal_poses, active, t)
-                command = np.clip(np.asarray(policy(obs), np.float64), -C.MAX_WHEEL_SPEED, C.MAX_WHEEL_SPEED)
-                if command.shape != (n, 2) or not np.all(np.isfinite(command[active])):
-                    raise ValueError(f"policy must return finite (N, 2) wheel speeds, got {command.shape}")
-            applied = command.copy()
-            if rngs is not None:
-                for i in np.flatnonzero(active):
+                obs = BatchObservation(distance, colour, goal_observation(goals), poses, goals, active, int(t.max()))
+                command = np.asarray(policy(obs), np.float64)
+                if command.shape != (n, 2) or not np.all(np.isfinite(command[rows])):
+                    raise ValueError(f"policy must return finite ({n}, 2) wheel speeds, got {command.shape}")
+                command = np.clip(command, -C.MAX_WHEEL_SPEED, C.MAX_WHEEL_SPEED)
+            applied = command
+            if cfg.wheel_noise:
+                applied = command.copy()
+                for i in rows:
                     applied[i] *= 1 + rngs[i].uniform(-1, 1, 2) * cfg.wheel_noise
             for key, value in (
-                ("robot_pose", poses), ("expert_command", raw), ("expert_command_clamped", clamped),
+                ("scan_distance", distance), ("scan_colour", colour), ("robot_pose", poses),
+                ("goal_pose", goals), ("expert_command", raw), ("expert_command_clamped", clamped),
                 ("applied_command", applied), ("position_error", pos_err),
                 ("heading_error", head_err), ("goal_reached", reached), ("station_contact", contact),
             ):
-                rec[key][t] = value
+                rec[key][tr, rows] = value[rows]
 
             self.ctrl[rows[:, None], self._actuators] = applied[rows]
             self.batch.step(rows, nstep=self._substeps)
             contact = self.sensordata[:n, self._contact] > 0
-            done = active & (first_reached >= 0) & (t - first_reached >= cfg.steps_after_goal)
-            length[done] = t + 1
-            active &= ~done
-            if on_step is not None:
-                on_step(int(active.sum()))
-            if not active.any():
-                break
-        final = self.poses(n)
-        runs = {
-            "length": length,
-            "steps_to_goal": first_reached.astype(np.int32),
-            "reached": first_reached >= 0,
-            "final_pose": final,
-        }
-        return rec, runs
+            t[rows] += 1
+            done = active & (
+                ((first_reached >= 0) & (t - 1 - first_reached >= cfg.steps_after_goal)) | (t >= T)
+            )
+            finished = np.flatnonzero(done)
+            if len(finished):
+                final = self.poses(n)
+                for slot in finished:
+                    length = int(t[slot])
+                    steps = {key: value[:length, slot].copy() for key, value in rec.items()}
+                    result = {
+                        "length": length,
+                        "steps_to_goal": int(first_reached[slot]),
+                        "reached": bool(first_reached[slot] >= 0),
+                        "final_pose": final[slot].copy(),
+                    }
+                    yield int(run_of[slot]), steps, result
+                run_of[finished] = -1
+                fill(finished)

@@ -329,6 +329,13 @@ class Expert:
         self._reverse = np.zeros(int(n_runs), dtype=bool)
         self._side = np.zeros(int(n_runs))  # detour side (+1 / -1) while detouring, else 0
 
+    def reset_slots(self, slots: np.ndarray) -> None:
+        """New runs start in rows `slots`: forward gear, no detour side."""
+        if self._reverse is None:
+            raise RuntimeError("Expert.reset(n_runs) has not been called")
+        self._reverse[slots] = False
+        self._side[slots] = 0.0
+
     @property
     def reverse(self) -> np.ndarray:
         """(N,) bool copy of the gear flags used by the last call (True = reverse)."""

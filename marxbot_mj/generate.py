@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import json
+from concurrent.futures import Future, ThreadPoolExecutor
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -42,9 +43,8 @@ class GenerateConfig:
     runs: int = 2000  # paper
     seed: int = 0
     initial_poses: str = "uniform"
-    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    expert: ExpertConfig | None = None  # None: ours ('clearance'), see expert_config()
     wheel_noise: float = 0.0
-    block: int = 500  # runs simulated together; does not change the result
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -63,8 +63,8 @@ class GenerateConfig:
             )
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if self.block < 1:
-            raise ValueError(f"block must be positive, got {self.block}")
+        if self.expert is None:
+            object.__setattr__(self, "expert", expert_config("clearance", self.task))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -93,9 +93,15 @@ def draw_runs(config: GenerateConfig) -> tuple[np.ndarray, np.ndarray]:
     return initial, goals
 
 
-def make_runner(config: GenerateConfig, threads: int) -> BatchRunner:
+SLOTS = 500  # runs simulated at once; the result does not depend on it (tested)
+FLUSH_RUNS = 250  # completed runs written together
+
+
+def make_runner(config: GenerateConfig, threads: int, slots: int = SLOTS) -> BatchRunner:
+    if slots < 1:
+        raise ValueError(f"slots must be a positive integer, got {slots}")
     runner_config = RunnerConfig(station=config.station, wheel_noise=config.wheel_noise, threads=threads)
-    return BatchRunner(runner_config, min(config.block, config.runs), config.expert)
+    return BatchRunner(runner_config, min(slots, config.runs), config.expert)
 
 
 def versions() -> dict[str, str]:
@@ -103,65 +109,78 @@ def versions() -> dict[str, str]:
     return {n: metadata.version(n) for n in names}
 
 
-def flatten(records: dict[str, np.ndarray], lengths: np.ndarray) -> dict[str, np.ndarray]:
-    """Time-major block records (T, N, ...) to runs back to back (sum(lengths), ...)."""
-    return {
-        key: np.concatenate([value[: lengths[i], i] for i in range(len(lengths))])
-        for key, value in records.items()
-    }
-
-
 def generate(
     config: GenerateConfig,
     out: str | Path,
     *,
     threads: int = 0,
+    slots: int = SLOTS,
     overwrite: bool = False,
     policy: Policy | None = None,
+    policy_name: str = "expert",
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Write the dataset to `out` (resuming a partial one) and return the summary."""
+    """Write the dataset to `out` (resuming a partial one) and return the summary.
+
+    `policy` None drives with the expert; otherwise `policy_name` (e.g. a checkpoint's path and
+    hash) is stored in the config, so a folder is never resumed with another policy.
+
+    Runs finish out of order; they are written in run order, so a dataset interrupted at any
+    point holds a prefix of complete runs, and running again resumes after it.
+    """
     from tqdm import tqdm
 
     started = time.perf_counter()
     initial, goals = draw_runs(config)
     splits = split_assignment(config.runs, config.seed)
-    run_state = np.array([s.generate_state(1, np.uint64)[0] for s in run_seeds(config)])
-    runner = make_runner(config, threads)
-    attrs = {"config": config.to_dict(), "versions": versions(), "model_hash": model_hash(runner.model)}
+    seeds = run_seeds(config)
+    run_state = np.array([s.generate_state(1, np.uint64)[0] for s in seeds])
+    noise_seeds = [np.random.SeedSequence([config.seed, i, 1]) for i in range(config.runs)]
+    runner = make_runner(config, threads, slots)
+    attrs = {
+        "config": {**config.to_dict(), "policy": policy_name},
+        "versions": versions(),
+        "model_hash": model_hash(runner.model),
+    }
     writer = DatasetWriter(out, attrs, overwrite=overwrite)
     done = writer.completed_runs
-    bar = tqdm(total=config.runs, initial=done, unit="run", disable=not progress, desc="generate")
-    simulated = 0
-    for start in range(done, config.runs, config.block):
-        ids = np.arange(start, min(start + config.block, config.runs))
-        noise_seeds = [np.random.SeedSequence([config.seed, int(i), 1]) for i in ids]
-        finished = [0]
+    bar = tqdm(total=config.runs, initial=done, unit="run", disable=not progress, desc=policy_name[:24])
+    ready: list[tuple[int, dict, dict]] = []
+    # Compression and file writes overlap the simulation; one block in flight at a time.
+    pool = ThreadPoolExecutor(max_workers=1)
+    in_flight: list[Future] = []
 
-        def on_step(n_active: int, n=len(ids), finished=finished) -> None:
-            bar.update(n - n_active - finished[0])
-            finished[0] = n - n_active
+    def write() -> None:
+        while in_flight:
+            in_flight.pop().result()
+        if not ready:
+            return
+        ids = np.array([run for run, _, _ in ready])
+        steps = {k: np.concatenate([s[k] for _, s, _ in ready]) for k in ready[0][1]}
+        runs = {k: np.array([r[k] for _, _, r in ready]) for k in ("length", "steps_to_goal", "reached", "final_pose")}
+        runs.update(seed=run_state[ids], initial_pose=initial[ids], goal_pose=goals[ids], split=splits[ids])
+        runs["steps_to_goal"] = runs["steps_to_goal"].astype(np.int32)
+        in_flight.append(pool.submit(writer.append, steps, runs))
+        ready.clear()
 
-        records, runs = runner.run(initial[ids], goals[ids], policy, noise_seeds, on_step)
-        bar.update(len(ids) - finished[0])
-        lengths = runs["length"]
-        simulated += int(lengths.sum())
-        steps = flatten(records, lengths)
-        steps["goal_pose"] = np.repeat(goals[ids], lengths, axis=0)
-        writer.append(
-            steps,
-            {
-                "length": lengths,
-                "seed": run_state[ids],
-                "initial_pose": initial[ids],
-                "goal_pose": goals[ids],
-                "reached": runs["reached"],
-                "steps_to_goal": runs["steps_to_goal"],
-                "split": splits[ids],
-                "final_pose": runs["final_pose"],
-            },
-        )
-    bar.close()
+    pending: dict[int, tuple[dict, dict]] = {}
+    next_run, simulated = done, 0
+    todo = slice(done, config.runs)
+    try:
+        for offset, steps, result in runner.run(initial[todo], goals[todo], policy, noise_seeds[todo]):
+            pending[done + offset] = (steps, result)
+            simulated += result["length"]
+            bar.update(1)
+            while next_run in pending:
+                ready.append((next_run, *pending.pop(next_run)))
+                next_run += 1
+            if len(ready) >= FLUSH_RUNS:
+                write()
+    finally:  # on Ctrl-C or a crash too: keep every run that is complete and in order
+        write()
+        write()  # waits for the last block
+        pool.shutdown()
+        bar.close()
     summary = summarize(out, time.perf_counter() - started, simulated)
     writer.finish(summary)
     Path(out, "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

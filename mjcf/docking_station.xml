@@ -12,7 +12,10 @@
 
   <default>
     <default class="station">
-      <geom type="box" contype="2" conaffinity="2" friction="0.2 0.005 0.0001"/>
+      <!-- margin with an equal gap: contacts within 2 mm are detected (so the contact sensor does
+           not flicker while the robot is pressed against a wall) but push only on touch -->
+      <geom type="box" contype="2" conaffinity="2" friction="0.2 0.005 0.0001" margin="0.002"
+            gap="0.002"/>
     </default>
   </default>
 

@@ -130,8 +130,12 @@ def _bench_train(args: argparse.Namespace) -> int:
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
-    from training import train
-
+    try:
+        from training import train
+    except ImportError as error:
+        if getattr(error, "name", None) not in ("training.train", "training"):
+            raise
+        return
     p = sub.add_parser("train", help="train a network on a dataset")
     train.add_arguments(p)
     p.set_defaults(func=train.main)

@@ -1,0 +1,201 @@
+"""Dataset generation: determinism, layout, splits, resume after an interruption, bad input."""
+
+import json
+
+import numpy as np
+import pytest
+import zarr
+
+from marxbot_mj import constants as C
+from marxbot_mj.dataset import RUN_KEYS, STEP_KEYS, Dataset, DatasetError
+from marxbot_mj.generate import DEMO_POSES, GenerateConfig, draw_runs, expert_config, generate
+from marxbot_mj.tasks import station_distance
+
+RUNS = 24
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gen") / "one_thread"
+    summary = generate(GenerateConfig(runs=RUNS, seed=3), out, threads=1, slots=7, progress=False)
+    return out, summary
+
+
+def test_same_seed_gives_identical_dataset_whatever_threads_and_slots(small, tmp_path):
+    out, _ = small
+    other = tmp_path / "two_threads"
+    generate(GenerateConfig(runs=RUNS, seed=3), other, threads=2, slots=RUNS, progress=False)
+    a, b = Dataset.open(out), Dataset.open(other)
+    for key in STEP_KEYS:
+        assert np.array_equal(a.steps(keys=[key])[key], b.steps(keys=[key])[key]), key
+    for key in RUN_KEYS:
+        assert np.array_equal(a.runs[key], b.runs[key]), key
+    assert a.identity == b.identity
+
+
+def test_another_seed_gives_other_runs(small, tmp_path):
+    out, _ = small
+    initial_a, _ = draw_runs(GenerateConfig(runs=RUNS, seed=3))
+    initial_b, _ = draw_runs(GenerateConfig(runs=RUNS, seed=4))
+    assert not np.allclose(initial_a, initial_b)
+    assert np.allclose(Dataset.open(out).runs["initial_pose"], initial_a)
+
+
+def test_layout_is_readable_with_plain_zarr(small):
+    out, summary = small
+    group = zarr.open_group(out / "dataset.zarr", mode="r")
+    ends = group["meta/episode_ends"][:]
+    assert len(ends) == RUNS and ends[-1] == summary["samples"]
+    assert group["data/scan_distance"].shape == (ends[-1], 180)
+    assert group["data/scan_colour"].shape == (ends[-1], 180, 3)
+    assert group["data/scan_colour"].dtype == np.float32
+    assert group.attrs["config"]["runs"] == RUNS
+    assert len(group.attrs["model_hash"]) == 64
+    assert set(group.attrs["versions"]) >= {"mujoco", "dm-control", "numpy"}
+    assert group.attrs["complete"] is True
+
+
+def test_steps_are_consistent_with_runs(small):
+    out, _ = small
+    ds = Dataset.open(out)
+    for i in range(ds.num_runs):
+        run = ds.run(i)
+        assert np.allclose(run["robot_pose"][0], ds.runs["initial_pose"][i], atol=1e-6)
+        assert np.allclose(run["goal_pose"], C.FIXED_GOAL)
+        if ds.runs["reached"][i]:
+            k = ds.runs["steps_to_goal"][i]
+            assert run["goal_reached"][k] and not run["goal_reached"][:k].any()
+            assert len(run["robot_pose"]) == k + C.STEPS_AFTER_GOAL + 1
+        else:
+            assert len(run["robot_pose"]) == C.EPISODE_STEPS
+        assert np.all(np.abs(run["applied_command"]) <= C.MAX_WHEEL_SPEED + 1e-6)
+        assert np.array_equal(run["applied_command"], run["expert_command_clamped"])
+        assert np.all((run["scan_distance"] > 0) & (run["scan_distance"] <= C.SCAN_RANGE))
+
+
+def test_summary_file(small):
+    out, summary = small
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk == summary
+    assert on_disk["runs"] == RUNS
+    assert 0.9 <= on_disk["reached_fraction"] <= 1.0
+    assert on_disk["steps_to_goal"]["median"] > 10
+    assert sum(on_disk["samples_per_split"].values()) == on_disk["samples"]
+
+
+def test_splits_are_exact_counts_by_run(small):
+    out, _ = small
+    ds = Dataset.open(out)
+    counts = np.bincount(ds.runs["split"], minlength=3)
+    assert counts.tolist() == [17, 4, 3]  # round(0.7 * 24), round(0.15 * 24), rest
+    train = ds.steps("train", ["robot_pose"])["robot_pose"]
+    lengths = np.diff(np.concatenate([[0], ds.episode_ends]))
+    assert len(train) == lengths[ds.runs["split"] == 0].sum()
+
+
+def test_interrupted_generation_keeps_complete_runs_and_resumes(tmp_path, small, monkeypatch):
+    out, _ = small
+    partial = tmp_path / "partial"
+    import marxbot_mj.generate as gen
+
+    monkeypatch.setattr(gen, "FLUSH_RUNS", 5)
+    original = gen.BatchRunner.run
+
+    def interrupted(self, *args, **kwargs):
+        for count, item in enumerate(original(self, *args, **kwargs)):
+            if count == 12:
+                raise KeyboardInterrupt
+            yield item
+
+    monkeypatch.setattr(gen.BatchRunner, "run", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        generate(GenerateConfig(runs=RUNS, seed=3), partial, threads=1, slots=7, progress=False)
+    ds = Dataset.open(partial)
+    assert 5 <= ds.num_runs < RUNS and not ds.complete
+    reference = Dataset.open(out)
+    n = ds.num_runs
+    assert np.array_equal(ds.steps()["scan_distance"], reference.steps()["scan_distance"][: ds.num_steps])
+    assert np.array_equal(ds.runs["initial_pose"], reference.runs["initial_pose"][:n])
+
+    monkeypatch.setattr(gen.BatchRunner, "run", original)
+    generate(GenerateConfig(runs=RUNS, seed=3), partial, threads=1, slots=7, progress=False)
+    resumed = Dataset.open(partial)
+    assert resumed.complete and resumed.num_runs == RUNS
+    for key in STEP_KEYS:
+        assert np.array_equal(resumed.steps(keys=[key])[key], reference.steps(keys=[key])[key])
+
+
+def test_a_torn_block_is_dropped_on_resume(tmp_path):
+    out = tmp_path / "torn"
+    generate(GenerateConfig(runs=6, seed=1), out, threads=1, progress=False)
+    group = zarr.open_group(out / "dataset.zarr", mode="r+")
+    ends = group["meta/episode_ends"]
+    steps = int(ends[-1])
+    ends.resize((4,))  # as if the last block's commit record never landed
+    generate(GenerateConfig(runs=6, seed=1), out, threads=1, progress=False)
+    assert Dataset.open(out).num_steps == steps
+
+
+def test_demo_poses_are_the_reference_ones():
+    initial, goals = draw_runs(GenerateConfig(runs=10, initial_poses="demo-circle"))
+    rel = initial[:, :2] - goals[:, :2]
+    assert np.allclose(np.hypot(*rel.T), 2.0)
+    bearings = np.arctan2(rel[:, 1], rel[:, 0])
+    expected = np.array([b for _, b, _ in DEMO_POSES["demo-circle"]])
+    assert np.allclose(np.cos(bearings - expected), 1.0)
+    various, _ = draw_runs(GenerateConfig(runs=7, initial_poses="demo-various"))
+    assert np.allclose(various[0], [C.FIXED_GOAL[0] - C.FIXED_GOAL[0], 0.0, 0.0], atol=1e-12)
+
+
+def test_uniform_starts_clear_the_station_and_lie_in_the_disc():
+    initial, goals = draw_runs(GenerateConfig(runs=400, seed=5))
+    assert np.all(np.hypot(*(initial[:, :2] - goals[:, :2]).T) <= C.INITIAL_RADIUS)
+    assert np.all(station_distance(initial[:, :2]) >= C.ROBOT_RADIUS + C.STATION_CLEARANCE)
+
+
+def test_ring_goal_runs_draw_goals_in_the_ring():
+    _, goals = draw_runs(GenerateConfig(task="ring_goal", runs=200, seed=2))
+    radius = np.hypot(goals[:, 0], goals[:, 1])
+    assert np.all((radius >= C.RING_GOAL_RADII[0]) & (radius <= C.RING_GOAL_RADII[1]))
+    assert expert_config("clearance", "ring_goal").reverse_gear is False
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"runs": 0}, "runs must be a positive integer"),
+        ({"runs": -3}, "runs must be a positive integer"),
+        ({"station": "rainbow"}, "unknown station 'rainbow'"),
+        ({"task": "dance"}, "unknown task 'dance'"),
+        ({"initial_poses": "demo-circle", "runs": 3}, "pass --runs 10"),
+        ({"seed": -1}, "seed must be a non-negative integer"),
+    ],
+)
+def test_bad_config_is_refused_with_a_clear_message(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        GenerateConfig(**kwargs)
+
+
+def test_refuses_a_folder_holding_something_else(tmp_path):
+    (tmp_path / "notes.txt").write_text("precious")
+    with pytest.raises(DatasetError, match="not a dataset"):
+        generate(GenerateConfig(runs=2), tmp_path, progress=False)
+    assert (tmp_path / "notes.txt").read_text() == "precious"
+
+
+def test_refuses_to_overwrite_another_config_without_overwrite(small, tmp_path):
+    out = tmp_path / "ds"
+    generate(GenerateConfig(runs=2, seed=1), out, progress=False)
+    with pytest.raises(DatasetError, match="--overwrite"):
+        generate(GenerateConfig(runs=2, seed=2), out, progress=False)
+    assert Dataset.open(out).config["seed"] == 1
+    generate(GenerateConfig(runs=2, seed=2), out, overwrite=True, progress=False)
+    assert Dataset.open(out).config["seed"] == 2
+
+
+def test_opening_something_that_is_not_a_dataset(tmp_path):
+    with pytest.raises(DatasetError, match="not a dataset"):
+        Dataset.open(tmp_path)
+    zarr.open_group(tmp_path / "dataset.zarr", mode="w")
+    with pytest.raises(DatasetError, match="not a marxbot-mj dataset"):
+        Dataset.open(tmp_path)

@@ -29,7 +29,7 @@ def check_station(station: str) -> str:
     return station
 
 
-def build_spec(station: str = "poly") -> mujoco.MjSpec:
+def build_spec(station: str = "mono") -> mujoco.MjSpec:
     """The scene with the station in the given colouring ('mono' or 'poly') and one marXbot."""
     check_station(station)
     scene = mujoco.MjSpec.from_file(str(mjcf_dir() / "scene.xml"))
@@ -39,7 +39,7 @@ def build_spec(station: str = "poly") -> mujoco.MjSpec:
     return scene
 
 
-def build_model(station: str = "poly", *, rangefinders: bool = True) -> mujoco.MjModel:
+def build_model(station: str = "mono", *, rangefinders: bool = True) -> mujoco.MjModel:
     """The compiled scene. Without `rangefinders` the 180 MJCF rangefinder sensors are left out:
     the batched runner casts the scan itself once per control step instead of every substep."""
     spec = build_spec(station)

@@ -40,7 +40,7 @@ class Physics(dm_mujoco.Physics):
     """The scene with one marXbot. Poses are (x, y, yaw) in the station (= world) frame."""
 
     @classmethod
-    def load(cls, station: str = "poly") -> Physics:
+    def load(cls, station: str = "mono") -> Physics:
         return cls.from_model(wrapper.MjModel(build_model(station)))
 
     def _ids(self) -> dict[str, int]:

@@ -90,6 +90,8 @@ class TaskOptions:
     wheel_noise: float = 0.0  # fraction; Enki's multiplicative uniform noise is 0.02 (optional)
 
     def __post_init__(self) -> None:
+        if isinstance(self.wheel_noise, bool) or not isinstance(self.wheel_noise, int | float):
+            raise ValueError(f"wheel_noise must be a number in [0, 1), got {self.wheel_noise!r}")
         if not 0.0 <= self.wheel_noise < 1.0:
             raise ValueError(f"wheel_noise must be in [0, 1), got {self.wheel_noise}")
 
@@ -183,7 +185,9 @@ def load(
     unknown = set(options) - set(known)
     if unknown:
         raise ValueError(f"unknown option(s) {sorted(unknown)}: known options are {sorted(known)}")
-    if seed is not None and (not isinstance(seed, int | np.integer) or seed < 0):
+    if seed is not None and (
+        isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0
+    ):
         raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
     physics = Physics.load(station)
     return control.Environment(

@@ -8,7 +8,7 @@ of the others and of the thread count, so one seed reproduces a dataset bit for 
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -127,13 +127,15 @@ class BatchRunner:
         goal_poses: np.ndarray,
         policy: Policy | None = None,
         noise_seeds: list[np.random.SeedSequence] | None = None,
+        on_step: Callable[[int], None] | None = None,
     ) -> Iterator[tuple[int, dict[str, np.ndarray], dict[str, Any]]]:
         """Run every run to its end, yielding `(run, steps, result)` as each finishes.
 
         Continuous batching: a slot whose run ends takes the next run at once, so the batch stays
         full. Runs finish out of order. `steps` holds the run's per-step arrays (length, ...);
         `result` its length, steps_to_goal (-1 never), reached and final_pose. `policy` None drives
-        with the expert itself.
+        with the expert itself. `on_step(k)` is called after every control step (k counts them),
+        for progress displays.
         """
         n_runs = len(initial_poses)
         if n_runs == 0:
@@ -165,7 +167,7 @@ class BatchRunner:
         goals = np.zeros((n, 3))
         contact = np.zeros(n, bool)
         rngs: list[np.random.Generator | None] = [None] * n
-        next_run = 0
+        next_run, steps_done = 0, 0
 
         def fill(slots: np.ndarray) -> None:
             nonlocal next_run
@@ -221,6 +223,9 @@ class BatchRunner:
             self.batch.step(rows, nstep=self._substeps)
             contact = self.sensordata[:n, self._contact] > 0
             t[rows] += 1
+            steps_done += 1
+            if on_step is not None:
+                on_step(steps_done)
             done = active & (
                 ((first_reached >= 0) & (t - 1 - first_reached >= cfg.steps_after_goal)) | (t >= T)
             )

@@ -167,7 +167,12 @@ def generate(
     next_run, simulated = done, 0
     todo = slice(done, config.runs)
     try:
-        for offset, steps, result in runner.run(initial[todo], goals[todo], policy, noise_seeds[todo]):
+        def on_step(k: int) -> None:
+            if k % 10 == 0:
+                bar.set_postfix_str(f"control step {k}")
+
+        runs_left = runner.run(initial[todo], goals[todo], policy, noise_seeds[todo], on_step)
+        for offset, steps, result in runs_left:
             pending[done + offset] = (steps, result)
             simulated += result["length"]
             bar.update(1)

@@ -22,12 +22,12 @@ import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import cache
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import LogNorm
@@ -40,10 +40,12 @@ from marxbot_mj.dataset import Dataset
 QUANTILES = (0.10, 0.25, 0.50, 0.75, 0.90)  # rows of `error_bands`: decile, quartile, median, ...
 DPI = 120
 HEATMAP_CELL = 0.02  # m, side of a heat-map cell
+LOG_FLOOR = 1e-6  # m or rad: errors below it are drawn at it on log axes
 FIGURES_DIR = "figures"
 # Station parts in STATION_BOXES order, as named in mjcf/docking_station.xml.
 _PART_LABELS = ("arm +y", "arm -y", "back wall")
 _RUN_COLOURS = "tab10"
+PolicySet = tuple[str, Dataset, Any]  # (label, dataset, colour) of one policy in a figure
 
 
 # --------------------------------------------------------------------------- station geometry
@@ -71,7 +73,6 @@ def _mjcf_file(name: str) -> Path:
     return Path(__file__).resolve().parent.parent / "mjcf" / name
 
 
-@cache
 def _material_colours() -> dict[str, tuple[float, float, float]]:
     """Material name -> RGB from docking_station.xml, so colours have one source of truth."""
     root = ET.parse(_mjcf_file("docking_station.xml")).getroot()
@@ -82,7 +83,6 @@ def _material_colours() -> dict[str, tuple[float, float, float]]:
     return colours
 
 
-@cache
 def _geom_materials() -> dict[str, str]:
     root = ET.parse(_mjcf_file("docking_station.xml")).getroot()
     return {g.get("name", ""): g.get("material", "") for g in root.iter("geom")}
@@ -198,8 +198,7 @@ def _fit_limits(ax: Axes, xy: np.ndarray, margin: float = 0.15) -> None:
 
 
 def _run_colour(i: int, n: int) -> Any:
-    from matplotlib import colormaps
-
+    """Distinct colours for up to 10 runs, a continuous map for more."""
     cmap = colormaps[_RUN_COLOURS if n <= 10 else "viridis"]
     return cmap(i % 10) if n <= 10 else cmap(i / max(n - 1, 1))
 
@@ -324,7 +323,7 @@ def _zoom_half_width(offsets_mm: np.ndarray) -> float:
     return max(3.0, 1.25 * float(np.quantile(extent, 0.9, method="lower")))
 
 
-def _plot_finals(ax: Axes, sets: Sequence[tuple[str, Dataset, Any]]) -> None:
+def _plot_finals(ax: Axes, sets: Sequence[PolicySet]) -> None:
     """Final positions (dots) of one or more datasets in mm from the goal, zoomed on it; runs
     outside the view are drawn on its edge as hollow triangles.
 
@@ -358,7 +357,8 @@ def _plot_finals(ax: Axes, sets: Sequence[tuple[str, Dataset, Any]]) -> None:
     ax.set_xlabel("x − x_goal (mm)")
     ax.set_ylabel("y − y_goal (mm)")
     ax.grid(True, linewidth=0.3, alpha=0.5)
-    ax.legend(loc="upper right", fontsize=8)
+    # "best": the view is centred on the goal, so any fixed corner may hide runs.
+    ax.legend(loc="best", fontsize=8, framealpha=0.9)
 
 
 def _heatmap_counts(ds: Dataset, edges: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -402,7 +402,7 @@ def _heatmap_norm(datasets: Sequence[Dataset], edges: tuple[np.ndarray, np.ndarr
     return LogNorm(vmin=1, vmax=max(peak, 2))
 
 
-def _plot_time_to_goal(ax: Axes, sets: Sequence[tuple[str, Dataset, Any]]) -> None:
+def _plot_time_to_goal(ax: Axes, sets: Sequence[PolicySet]) -> None:
     """Histogram(s) of the time to first reach the goal, reached runs only (misses in legend)."""
     longest = _longest_run([ds for _, ds, _ in sets])
     edges = np.arange(0, longest * C.CONTROL_TIMESTEP + 0.5, 0.5)
@@ -434,15 +434,16 @@ _ERROR_KEYS = (
 )
 
 
-def _plot_errors(figure: Figure, sets: Sequence[tuple[str, Dataset, Any]]) -> None:
+def _plot_errors(figure: Figure, sets: Sequence[PolicySet]) -> None:
     """2 x 2: distance and heading error over time, linear (top) and log (bottom) scale."""
     axes = figure.subplots(2, 2, sharex=True)
     length = _longest_run([ds for _, ds, _ in sets])  # both policies on one time axis
     for column, (key, ylabel, tolerance) in enumerate(_ERROR_KEYS):
         for label, ds, colour in sets:
             bands = error_bands(_per_run(ds, key), length)
-            for row in range(2):
-                _band(axes[row, column], bands, colour, label)
+            _band(axes[0, column], bands, colour, label)
+            # An exact zero has no place on a log axis: draw it at LOG_FLOOR, far below tolerance.
+            _band(axes[1, column], np.maximum(bands, LOG_FLOOR), colour, label)
         for row in range(2):
             ax = axes[row, column]
             ax.set_ylabel(ylabel + (" — log" if row else ""))
@@ -598,7 +599,7 @@ def check_same_runs(a: Dataset, b: Dataset) -> None:
         raise ValueError(f"{a.path} and {b.path} start their runs from different poses")
 
 
-def _figure_compare_trajectories(sets, out: Path) -> Path:
+def _figure_compare_trajectories(sets: Sequence[PolicySet], out: Path) -> Path:
     figure = _new_figure(15, 7.5)
     axes = figure.subplots(1, 2, sharex=True, sharey=True)
     runs = _trajectory_runs(sets[0][1])
@@ -614,7 +615,7 @@ def _figure_compare_trajectories(sets, out: Path) -> Path:
     return _save(figure, out / "compare_trajectories.png")
 
 
-def _figure_compare_finals(sets, out: Path) -> Path:
+def _figure_compare_finals(sets: Sequence[PolicySet], out: Path) -> Path:
     figure = _new_figure(8, 7.5)
     ax = figure.subplots()
     _plot_finals(ax, sets)
@@ -622,13 +623,13 @@ def _figure_compare_finals(sets, out: Path) -> Path:
     return _save(figure, out / "compare_final_positions.png")
 
 
-def _figure_compare_errors(sets, out: Path) -> Path:
+def _figure_compare_errors(sets: Sequence[PolicySet], out: Path) -> Path:
     figure = _new_figure(12, 8)
     _plot_errors(figure, sets)
     return _save(figure, out / "compare_errors_over_time.png")
 
 
-def _figure_compare_time(sets, out: Path) -> Path:
+def _figure_compare_time(sets: Sequence[PolicySet], out: Path) -> Path:
     figure = _new_figure(8, 5)
     ax = figure.subplots()
     _plot_time_to_goal(ax, sets)
@@ -637,7 +638,7 @@ def _figure_compare_time(sets, out: Path) -> Path:
     return _save(figure, out / "compare_time_to_goal.png")
 
 
-def _figure_compare_heatmaps(sets, out: Path) -> Path:
+def _figure_compare_heatmaps(sets: Sequence[PolicySet], out: Path) -> Path:
     figure = _new_figure(15, 7)
     axes = figure.subplots(1, 2, sharex=True, sharey=True)
     datasets = [ds for _, ds, _ in sets]

@@ -22,6 +22,7 @@ Timelines: ``step`` (control steps) and ``sim_time`` (seconds, step x 0.1 s).
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -35,6 +36,7 @@ from marxbot_mj.plots import check_same_runs, station_parts
 
 RECORDINGS_DIR = "recordings"
 APPLICATION = "marxbot-mj"
+_MIN_VIEW = 3.0  # m, smallest extent the top view shows
 _TRAJECTORY_Z = 0.004  # m: paths lie just above the floor grid
 _POINT_RADIUS = -3.0  # negative: UI points, so scan points stay visible at any zoom
 _LINE_RADIUS = -1.5
@@ -50,6 +52,19 @@ _COLOURS = {  # RGB 0-255
     "goal": (230, 180, 0),
 }
 Run = Mapping[str, np.ndarray]  # per-step arrays of one run, as `Dataset.run(i)` returns them
+
+
+def entity_name(text: str, limit: int = 32) -> str:
+    """A label made safe as one entity-path part: letters, digits, '_', '-', '.' only."""
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(text)).strip("_")[:limit]
+    return name or "run"
+
+
+def _policy_label(ds: Dataset) -> str:
+    """What drove a dataset's runs (its config's 'policy', e.g. 'expert'), as an entity name;
+    a checkpoint path is shortened to its file stem."""
+    policy = str(ds.config.get("policy", "run"))
+    return entity_name(Path(policy).stem if "/" in policy else policy)
 
 
 # --------------------------------------------------------------------------- geometry
@@ -324,8 +339,9 @@ def _top_view(runs: Sequence[Run], compare: Sequence[Run] | None) -> rrb.Spatial
     # nudged off the vertical came out rotated by 180 degrees in the 0.41 viewer.) The height
     # fits the extent into the default field of view (about 50 degrees vertically) of a view
     # about 1.4 times wider than tall, tuned by screenshot.
+    # At least 3 m across: closer, the 0.40 m tall station looks distorted by perspective.
     width, depth = hi - lo
-    height = 1.1 * float(max(depth, width / 1.4))
+    height = 1.1 * float(max(depth, width / 1.4, _MIN_VIEW))
     eye = rrb.EyeControls3D(
         kind=rrb.Eye3DKind.Orbital,
         position=[centre[0], centre[1], height],
@@ -356,7 +372,9 @@ def _plots(name: str) -> rrb.Vertical:
     )
 
 
-def blueprint(names: Sequence[str], runs: Sequence[Run], compare: Sequence[Run] | None):
+def blueprint(
+    names: Sequence[str], runs: Sequence[Run], compare: Sequence[Run] | None
+) -> rrb.Blueprint:
     """Top view on the left, the plots of each run on the right (tabs for several runs)."""
     plots = _plots(names[0]) if len(names) == 1 else rrb.Tabs(*(_plots(n) for n in names))
     return rrb.Blueprint(
@@ -390,9 +408,13 @@ def record_runs(
     """
     if not runs:
         raise ValueError("record_runs needs at least one run")
-    names = list(labels) if labels is not None else [f"run_{i:03d}" for i in range(len(runs))]
-    if len(names) != len(runs) or len(set(names)) != len(names):
+    names = [f"run_{i:03d}" for i in range(len(runs))] if labels is None else list(labels)
+    if len(names) != len(runs) or len({entity_name(n) for n in names}) != len(names):
         raise ValueError(f"need {len(runs)} distinct labels, got {names}")
+    names = [entity_name(n) for n in names]
+    policy_label, compare_label = entity_name(policy_label), entity_name(compare_label)
+    if policy_label == compare_label:
+        raise ValueError(f"policy_label and compare_label must differ, both are {policy_label!r}")
     if compare is not None and len(compare) != len(runs):
         raise ValueError(f"compare has {len(compare)} runs, runs has {len(runs)}")
     path = Path(path)
@@ -435,7 +457,7 @@ def record_dataset(
     out_dir: str | Path | None = None,
     *,
     compare_dir: str | Path | None = None,
-    labels: tuple[str, str] = ("run", "expert"),
+    labels: tuple[str, str] | None = None,
 ) -> list[Path]:
     """Write `.rrd` recordings of a dataset's runs; return their paths.
 
@@ -444,7 +466,7 @@ def record_dataset(
     `representative_runs` by default (`run_007_fastest.rrd`, ...) or the given `runs`.
     `compare_dir`: a dataset of the same starts driven by another policy (e.g. the expert's,
     when `dataset_dir` is a learned controller's evaluation), drawn beside each run; `labels`
-    name the two (this dataset's, compare_dir's).
+    name the two (this dataset's, compare_dir's), by default the policies their configs name.
     """
     ds = Dataset.open(dataset_dir)
     if ds.num_runs == 0:
@@ -453,6 +475,10 @@ def record_dataset(
     if compare_dir is not None:
         other = Dataset.open(compare_dir)
         check_same_runs(ds, other)
+    if labels is None:
+        labels = (_policy_label(ds), "compare" if other is None else _policy_label(other))
+        if labels[0] == labels[1]:
+            labels = (labels[0], f"{labels[1]}_compare")
     station = str(ds.config.get("station", "mono"))
     out = Path(out_dir) if out_dir is not None else Path(dataset_dir) / RECORDINGS_DIR
     kind = str(ds.config.get("initial_poses", "uniform"))

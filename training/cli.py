@@ -10,22 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
-    return value
+from training.argtypes import non_negative_int, positive_int
 
 
 def _add_generate(sub: argparse._SubParsersAction) -> None:
@@ -34,11 +19,11 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("generate", help="roll out the expert into a dataset")
     p.add_argument("--task", default="fixed_goal", choices=["fixed_goal", "ring_goal"])
     p.add_argument("--station", default="mono", choices=["mono", "poly"])
-    p.add_argument("--runs", type=_positive_int, default=None, help="default 2000 (demo poses: their count)")
-    p.add_argument("--seed", type=_non_negative_int, default=0)
+    p.add_argument("--runs", type=positive_int, default=None, help="default 2000 (demo poses: their count)")
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--out", required=True, help="dataset folder (resumed if it holds a partial one)")
     p.add_argument("--initial-poses", default="uniform", choices=INITIAL_POSES)
-    p.add_argument("--threads", type=_non_negative_int, default=0, help="0: all cores")
+    p.add_argument("--threads", type=non_negative_int, default=0, help="0: all cores")
     p.add_argument("--expert", default="clearance", choices=["paper", "clearance"],
                    help="the paper's law, or ours that keeps clear of the station (docs/EXPERT.md)")
     p.add_argument("--wheel-noise", type=float, default=0.0, help="multiplicative, e.g. 0.02 (Enki)")
@@ -92,8 +77,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     physics.add_argument("--json", default=None)
     physics.set_defaults(func=_bench_physics)
     gen = bench.add_parser("generate", help="dataset generation vs bare batched physics")
-    gen.add_argument("--runs", type=_positive_int, default=2000)
-    gen.add_argument("--threads", type=_non_negative_int, default=0)
+    gen.add_argument("--runs", type=positive_int, default=2000)
+    gen.add_argument("--threads", type=non_negative_int, default=0)
     gen.add_argument("--json", default=None)
     gen.set_defaults(func=_bench_generate)
     train = bench.add_parser("train", help="training samples/s and FLOP/s vs matmul FLOP/s")
@@ -160,8 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_generate(sub)
     _add_train(sub)
-    _add_optional(sub, "training.evaluate_cli")
-    _add_optional(sub, "training.experiment_cli")
+    _add_optional(sub, "training.evaluate")
+    _add_optional(sub, "training.experiment")
+    _add_optional(sub, "training.view")
     _add_bench(sub)
     return parser
 

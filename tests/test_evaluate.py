@@ -1,0 +1,103 @@
+"""Closed-loop evaluation of a tiny trained model, and the experiment runner end to end."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from marxbot_mj.dataset import Dataset
+from marxbot_mj.generate import GenerateConfig, draw_runs, generate
+from training.evaluate import EvaluateConfig, evaluate
+from training.experiment import dataset_dir, run_experiment
+from training.experiments import PRESETS, get_preset
+from training.models import ModelConfig
+from training.train import TrainConfig, train
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    generate(GenerateConfig(runs=12, seed=0), root / "data", progress=False)
+    config = TrainConfig(model=ModelConfig("baseline"), max_epochs=2, patience=2, batch_size=512)
+    return train(config, root / "data", root / "train", progress=False, log=lambda *_: None)
+
+
+@pytest.fixture(scope="module")
+def evaluated(tiny_model, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    metrics = evaluate(tiny_model, out, EvaluateConfig(runs=6, demos=False, rerun=True))
+    return out, metrics
+
+
+def test_learned_and_expert_start_from_the_same_poses(evaluated):
+    out, _ = evaluated
+    learned, expert = Dataset.open(out / "learned"), Dataset.open(out / "expert")
+    assert learned.num_runs == expert.num_runs == 6
+    assert np.array_equal(learned.runs["initial_pose"], expert.runs["initial_pose"])
+    # unseen starts: the evaluation seed is not the training data's
+    train_starts, _ = draw_runs(GenerateConfig(runs=12, seed=0))
+    assert not np.isin(learned.runs["initial_pose"][:, 0], train_starts[:, 0]).any()
+
+
+def test_the_network_drove_and_the_expert_labelled_every_visited_state(evaluated):
+    out, _ = evaluated
+    learned = Dataset.open(out / "learned").steps(
+        keys=["applied_command", "expert_command_clamped"]
+    )
+    assert not np.allclose(learned["applied_command"], learned["expert_command_clamped"])
+    assert np.all(np.abs(learned["applied_command"]) <= 0.3 + 1e-6)
+
+
+def test_metrics_file_has_both_rows(evaluated):
+    out, metrics = evaluated
+    on_disk = json.loads((out / "metrics.json").read_text())
+    for who in ("learned", "expert"):
+        row = on_disk[who]
+        for key in ("success_strict", "success_docking", "final_position_error_m",
+                    "time_to_goal_s", "station_contact_fraction", "path_length_vs_reference",
+                    "command_vs_expert_along_own_trajectory"):
+            assert key in row, (who, key)
+    assert on_disk["expert"]["success_strict"] >= 5 / 6
+    assert on_disk["expert"]["command_vs_expert_along_own_trajectory"]["r2_linear"] == pytest.approx(1.0)
+    assert on_disk["expert"]["path_length_vs_reference"]["median"] == pytest.approx(1.0)
+    assert metrics["figures"] and all(p.endswith(".png") for p in metrics["figures"])
+    assert metrics["recordings"] and all(p.endswith(".rrd") for p in metrics["recordings"])
+
+
+def test_evaluating_a_damaged_checkpoint_is_a_clear_error(tmp_path):
+    bad = tmp_path / "checkpoint.safetensors"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="checkpoint"):
+        evaluate(bad, tmp_path / "out", EvaluateConfig(runs=2, demos=False))
+
+
+def test_bad_evaluation_settings_are_refused():
+    with pytest.raises(ValueError, match="runs must be a positive integer"):
+        EvaluateConfig(runs=0)
+    with pytest.raises(ValueError, match="unknown initial poses"):
+        EvaluateConfig(initial_poses="sideways")
+
+
+def test_dataset_cache_is_keyed_by_config(tmp_path):
+    a = dataset_dir(GenerateConfig(runs=10), tmp_path)
+    assert a == dataset_dir(GenerateConfig(runs=10), tmp_path)
+    assert a != dataset_dir(GenerateConfig(runs=10, station="poly"), tmp_path)
+
+
+def test_unknown_preset_names_the_choices():
+    with pytest.raises(ValueError, match="quickstart"):
+        get_preset("everything")
+
+
+def test_quickstart_pipeline_at_tiny_size(tmp_path):
+    preset = replace(PRESETS["quickstart"], data_runs=10, eval_runs=3, max_epochs=2, patience=2, demos=False)
+    report = run_experiment(preset, tmp_path / "exp", data_root=tmp_path / "data")
+    text = report.read_text()
+    assert "| baseline |" in text and "0.538" in text  # our row beside the paper's
+    assert "## Closed loop" in text and "expert (mono)" in text
+    assert (tmp_path / "exp" / "timings.json").exists()
+    # A second call reuses every finished stage.
+    before = (tmp_path / "exp" / "baseline" / "eval" / "metrics.json").stat().st_mtime
+    run_experiment(preset, tmp_path / "exp", data_root=tmp_path / "data")
+    assert (tmp_path / "exp" / "baseline" / "eval" / "metrics.json").stat().st_mtime == before

@@ -1,0 +1,98 @@
+"""Closed-loop metrics on constructed trajectories."""
+
+import math
+
+import numpy as np
+import pytest
+
+from marxbot_mj import constants as C
+from marxbot_mj.dataset import RUN_KEYS, STEP_KEYS, Dataset, DatasetWriter
+from marxbot_mj.metrics import closed_loop_metrics, command_scores, r2_score, squared_correlation
+
+GOAL = np.array(C.FIXED_GOAL)
+
+
+def _straight_run(start_x: float, end_x: float, steps: int, contact_from: int | None = None):
+    """A robot driving along y = 0 facing the station (yaw pi) from start_x to end_x."""
+    x = np.linspace(start_x, end_x, steps + 1)
+    poses = np.column_stack([x, np.zeros_like(x), np.full_like(x, math.pi)])
+    run = {k: np.zeros((steps, *shape), dtype=dtype) for k, (shape, dtype, _) in STEP_KEYS.items()}
+    run["robot_pose"] = poses[:-1]
+    run["goal_pose"] = np.tile(GOAL, (steps, 1))
+    run["position_error"] = np.abs(poses[:-1, 0] - GOAL[0]).astype(np.float32)
+    run["goal_reached"] = run["position_error"] < C.GOAL_POSITION_TOLERANCE
+    run["scan_distance"][:] = C.SCAN_RANGE
+    speed = (start_x - end_x) / (steps * C.CONTROL_TIMESTEP)
+    run["applied_command"][:] = speed
+    run["expert_command_clamped"][:] = speed
+    if contact_from is not None:
+        run["station_contact"][contact_from:] = True
+    reached = bool(run["goal_reached"].any())
+    info = {
+        "length": steps,
+        "seed": 0,
+        "initial_pose": poses[0],
+        "goal_pose": GOAL,
+        "final_pose": poses[-1],
+        "reached": reached,
+        "steps_to_goal": int(np.argmax(run["goal_reached"])) if reached else -1,
+        "split": 0,
+    }
+    return run, info
+
+
+def _write(path, runs):
+    writer = DatasetWriter(path, {"config": {"station": "mono"}})
+    steps = {k: np.concatenate([r[k] for r, _ in runs]) for k in STEP_KEYS}
+    meta = {k: np.array([info[k] for _, info in runs]) for k in [*RUN_KEYS, "length"]}
+    writer.append(steps, meta)
+    return Dataset.open(path)
+
+
+@pytest.fixture()
+def constructed(tmp_path):
+    runs = [
+        _straight_run(1.0, GOAL[0], 40),  # reaches the goal exactly at its last step
+        _straight_run(1.0, GOAL[0] + 0.015, 40),  # stops 1.5 cm short
+        _straight_run(0.6, C.STATION_BOXES[2][1] + C.ROBOT_RADIUS, 30, contact_from=20),  # hits the wall
+    ]
+    return _write(tmp_path / "runs", runs)
+
+
+def test_success_and_final_errors(constructed):
+    m = closed_loop_metrics(constructed)
+    assert m["runs"] == 3
+    assert m["success_strict"] == pytest.approx(1 / 3)
+    assert m["success_docking"] == pytest.approx(2 / 3)  # 1.5 cm is within the 2 cm tolerance
+    assert m["final_position_error_m"]["median"] == pytest.approx(0.015, abs=1e-9)
+    assert m["final_heading_error_rad"]["median"] == pytest.approx(0.0, abs=1e-9)
+    assert m["station_contact_fraction"] == pytest.approx(1 / 3)
+
+
+def test_path_length_against_a_reference(constructed, tmp_path):
+    m = closed_loop_metrics(constructed, reference=constructed)
+    assert m["path_length_vs_reference"]["median"] == pytest.approx(1.0)
+    assert m["path_length_m"]["median"] == pytest.approx(1.0 - GOAL[0] - 0.015)
+
+
+def test_reference_from_other_starts_is_refused(constructed, tmp_path):
+    other = _write(tmp_path / "other", [_straight_run(1.2, GOAL[0], 10)] * 3)
+    with pytest.raises(ValueError, match="same poses"):
+        closed_loop_metrics(constructed, reference=other)
+
+
+def test_r2_is_the_coefficient_of_determination_not_the_correlation():
+    target = np.linspace(-1, 1, 101)
+    prediction = 2 * target + 0.5  # perfectly correlated, badly scaled
+    assert squared_correlation(prediction, target) == pytest.approx(1.0)
+    assert r2_score(prediction, target) < 0
+    assert r2_score(target, target) == pytest.approx(1.0)
+
+
+def test_command_scores_use_physical_velocities():
+    rng = np.random.default_rng(0)
+    target = rng.uniform(-0.3, 0.3, (500, 2))
+    swapped = target[:, ::-1]  # same linear velocity, opposite angular velocity
+    scores = command_scores(swapped, target)
+    assert scores["r2_linear"] == pytest.approx(1.0)
+    assert scores["r2_angular"] < -1.0

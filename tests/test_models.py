@@ -1,0 +1,148 @@
+"""The paper's networks: sizes, circular padding, and the CPU path against the reference modules."""
+
+import copy
+
+import pytest
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from training import models
+from training.models import PRESETS, ModelConfig, build_model, parameter_count, training_flops
+
+
+def _scan(batch: int, seed: int = 0) -> torch.Tensor:
+    """(B, 4, 180) scans with long constant stretches, as real scans have (ties in the max pool)."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(batch, 180, 4, generator=g)
+    x[:, 100:150] = x[:, 100:101]
+    x[:, :20] = 0.5
+    return x.transpose(1, 2)  # a channels-last view, as training.data hands out
+
+
+@pytest.mark.parametrize(
+    "name, count",
+    [("baseline", 209_306), ("baseline+dropout", 209_306), ("maxpool", 263_530),
+     ("maxpool+dropout", 263_530), ("task2", 264_042)],
+)
+def test_parameter_counts_match_the_paper(name, count):
+    # The original: baseline ~209 k, max pooling ~264 k (+ 4 x 128 goal weights in Task 2).
+    assert parameter_count(build_model(PRESETS[name])) == count
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_shapes(name):
+    config = PRESETS[name]
+    model = build_model(config).eval()
+    goal = torch.zeros(3, 4) if config.goal_conditioned else None
+    assert model(_scan(3), goal).shape == (3, 2)
+    channels, length = model.feature_shape
+    assert channels * length == 1440  # the paper's fc1 input
+    assert model.features(_scan(3)).shape == (3, channels, length)
+
+
+def test_goal_input_is_required_exactly_when_goal_conditioned():
+    with pytest.raises(ValueError, match="needs a goal"):
+        build_model(PRESETS["task2"])(_scan(2))
+    with pytest.raises(ValueError, match="takes no goal"):
+        build_model(PRESETS["baseline"])(_scan(2), torch.zeros(2, 4))
+    with pytest.raises(ValueError, match="scan must be"):
+        build_model(PRESETS["baseline"])(torch.zeros(2, 180, 4))
+
+
+@pytest.mark.parametrize("bad", [{"arch": "resnet"}, {"dropout": 1.0}, {"dropout": -0.1},
+                                 {"goal_conditioned": 1}])
+def test_model_config_is_validated(bad):
+    with pytest.raises(ValueError):
+        ModelConfig(**bad)
+
+
+def test_model_config_round_trips_and_refuses_unknown_keys():
+    config = PRESETS["task2"]
+    assert ModelConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(ValueError, match="unknown"):
+        ModelConfig.from_dict({**config.to_dict(), "width": 3})
+
+
+@pytest.mark.parametrize("arch, stride", [("baseline", 4), ("maxpool", 12)])
+@pytest.mark.parametrize("fast", [False, True])
+def test_rotating_the_scan_by_the_total_stride_rotates_the_features_by_one(arch, stride, fast):
+    config = ModelConfig(arch)
+    assert config.total_stride == stride
+    model = build_model(config).eval()
+    with torch.no_grad():
+        model.norm.running_mean.uniform_(0, 1)
+        model.norm.running_var.uniform_(0.5, 2)
+    scan = torch.rand(4, 4, 180, generator=torch.Generator().manual_seed(1))
+
+    def features(x):
+        if not fast:
+            return model.features(x)
+        channels, length = model.feature_shape
+        flat = models._fast_features(model, x.transpose(1, 2).contiguous().transpose(1, 2))
+        return flat.view(-1, length, channels).transpose(1, 2)
+
+    with torch.no_grad():
+        base, turned = features(scan), features(torch.roll(scan, stride, dims=-1))
+        off = features(torch.roll(scan, 1, dims=-1))
+    torch.testing.assert_close(turned, torch.roll(base, 1, dims=-1), rtol=1e-5, atol=1e-6)
+    # a shift that is not a multiple of the stride is not a rotation of the features
+    assert not torch.allclose(off, torch.roll(base, 1, dims=-1), atol=1e-3)
+
+
+def _pair(name: str) -> tuple[torch.nn.Module, torch.nn.Module]:
+    torch.manual_seed(0)
+    fast = build_model(PRESETS[name])
+    with torch.no_grad():  # non-trivial BatchNorm affine, so its folding into conv1 is tested
+        fast.norm.weight.uniform_(0.5, 2.0)
+        fast.norm.bias.uniform_(-1.0, 1.0)
+    reference = copy.deepcopy(fast)
+    reference.use_fast_path = False
+    return fast, reference
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+@pytest.mark.parametrize("mode", ["train", "eval"])
+def test_cpu_path_computes_what_the_reference_modules_compute(name, mode, monkeypatch):
+    monkeypatch.setattr(models, "CHUNK", 48)  # several chunks, an uneven last one, two workers
+    fast, reference = _pair(name)
+    scan = _scan(130)
+    goal = torch.randn(130, 4) if PRESETS[name].goal_conditioned else None
+    target = torch.randn(130, 2)
+    for model in (fast, reference):
+        model.train(mode == "train")
+        torch.manual_seed(5)  # the same dropout masks
+        torch.nn.functional.mse_loss(model(scan, goal), target).backward()
+    for model in (fast, reference):
+        model.train(mode == "train")
+    torch.manual_seed(6)
+    out_fast = fast(scan, goal)
+    torch.manual_seed(6)
+    out_reference = reference(scan, goal)
+    torch.testing.assert_close(out_fast, out_reference, rtol=1e-5, atol=1e-6)
+    for (key, p), q in zip(fast.named_parameters(), reference.parameters(), strict=True):
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-4, atol=1e-6, msg=key)
+    for key, buffer in fast.state_dict().items():  # BatchNorm running statistics
+        torch.testing.assert_close(buffer, reference.state_dict()[key], rtol=1e-5, atol=1e-7,
+                                   msg=key)
+
+
+def test_cpu_path_runs_under_inference_mode():
+    fast, reference = _pair("maxpool")
+    fast.eval()
+    reference.eval()
+    with torch.inference_mode():
+        torch.testing.assert_close(fast(_scan(5)), reference(_scan(5)), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["baseline", "task2"])
+def test_flop_count_agrees_with_torch_flop_counter(name):
+    config = PRESETS[name]
+    model = build_model(config)
+    model.use_fast_path = False
+    goal = torch.zeros(8, 4) if config.goal_conditioned else None
+    with FlopCounterMode(display=False) as counter:
+        model(_scan(8), goal).sum().backward()
+    # torch counts conv1's input gradient too (for the BatchNorm parameters); the CPU path gets
+    # those from conv1's weight gradient instead, so training_flops leaves it out.
+    conv1 = 2 * models.forward_macs(config)["conv1"]
+    assert counter.get_total_flops() == 8 * (training_flops(config) + conv1)

@@ -1,0 +1,139 @@
+"""The experiment's `report.md`: our offline and closed-loop numbers beside the paper's."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+
+from training.experiments import PAPER_R2, Preset
+
+_PAPER_CLOSED_LOOP = (
+    "The paper reports no closed-loop success rate; read off its figures, the learned monochrome "
+    "controller ends about 4 cm / 0.12 rad from the goal (median) and never meets the 1 mm / 0.5° "
+    "tolerance, the polychrome one about 1.5 cm / 0.05 rad."
+)
+
+
+def _f(value: float | None, digits: int = 3) -> str:
+    return "–" if value is None or value != value else f"{value:.{digits}f}"
+
+
+def _offline_rows(results: list[dict], out: Path) -> list[str]:
+    rows = [
+        "| network | station | loss | R² linear (ours) | R² angular (ours) | orig. R² linear | orig. R² angular | paper orig. R² linear | paper orig. R² angular | best epoch |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        t = r["training"]
+        metrics = json.loads((r["checkpoint"].parent / "metrics.json").read_text())
+        val = metrics["splits"]["validation"]
+        lin, ang = val["linear_velocity"], val["angular_velocity"]
+        paper = PAPER_R2.get(t.paper_key or "", (None, None))
+        rows.append(
+            f"| {t.name} | {t.station} | {t.loss} | {_f(lin['r2'])} | {_f(ang['r2'])} | "
+            f"{_f(lin['r2_original'])} | {_f(ang['r2_original'])} | {_f(paper[0])} | {_f(paper[1])} | "
+            f"{metrics['best_epoch']} of {metrics['epochs']} |"
+        )
+    return rows
+
+
+def _closed_loop_rows(results: list[dict]) -> list[str]:
+    rows = [
+        "| controller | strict success (1 mm, 0.5°) | docking success (2 cm, 5°) | final position error median [IQR] (cm) | final heading error median (rad) | p90 position (cm) | touched station | path length vs expert | R² linear / angular vs expert along own trajectory |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        for who in ("learned", "expert"):
+            m = r["closed_loop"][who]
+            pos, head = m["final_position_error_m"], m["final_heading_error_rad"]
+            scores = m["command_vs_expert_along_own_trajectory"]
+            ratio = m.get("path_length_vs_reference", {}).get("median")
+            name = r["training"].name if who == "learned" else f"expert ({r['training'].station})"
+            rows.append(
+                f"| {name} | {m['success_strict']:.1%} | {m['success_docking']:.1%} | "
+                f"{pos['median'] * 100:.2f} [{pos['q25'] * 100:.2f}, {pos['q75'] * 100:.2f}] | "
+                f"{_f(head['median'])} | {pos['p90'] * 100:.2f} | {m['station_contact_fraction']:.1%} | "
+                f"{_f(ratio, 2)} | {_f(scores['r2_linear'])} / {_f(scores['r2_angular'])} |"
+            )
+    return rows
+
+
+def _figures(results: list[dict], out: Path) -> list[str]:
+    lines = []
+    for r in results:
+        name = r["training"].name
+        lines.append(f"\n### {name}\n")
+        train_figures = sorted((r["checkpoint"].parent / "figures").glob("*.png"))
+        eval_figures = sorted((out / name / "eval" / "figures").glob("**/*.png"))
+        for path in train_figures + eval_figures:
+            rel = os.path.relpath(path, out)
+            lines.append(f"![{name}: {path.stem}]({rel})")
+        recordings = sorted((out / name / "eval" / "recordings").glob("*.rrd"))
+        if recordings:
+            lines.append(
+                f"\nRerun recordings: {', '.join(f'`{os.path.relpath(p, out)}`' for p in recordings)} "
+                "(`marxbot-mj view FILE`)."
+            )
+    return lines
+
+
+def write_report(preset: Preset, out: Path, results: list[dict], timings: dict[str, float]) -> Path:
+    versions = {n: metadata.version(n) for n in ("marxbot-mj", "mujoco", "dm-control", "torch", "numpy")}
+    lines = [
+        f"# Experiment `{preset.name}`",
+        "",
+        preset.description + ".",
+        "",
+        f"Command: `marxbot-mj experiment {preset.name}`; written {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC on "
+        f"{platform.machine()} with {os.cpu_count()} CPU cores, Python {platform.python_version()}; "
+        + ", ".join(f"{k} {v}" for k, v in versions.items()) + ".",
+        "",
+        f"Settings: {preset.data_runs} expert runs per dataset (70/15/15 % by run), at most "
+        f"{preset.max_epochs} epochs with early stopping after {preset.patience}, "
+        f"{preset.eval_runs} closed-loop runs from unseen starts (seed 1; data seed 0).",
+        *[f"\n**Differs from the paper:** {note}" for note in preset.notes],
+        "",
+        "## Offline: validation set",
+        "",
+        "R² (ours) is the coefficient of determination 1 − SS_res/SS_tot; *orig. R²* is what the "
+        "original project called R² (the squared correlation of prediction and target), the number "
+        "in the paper's table. Linear velocity (l + r)/2, angular (r − l)/0.15.",
+        "",
+        *_offline_rows(results, out),
+        "",
+        "## Closed loop",
+        "",
+        "The network drives from the laser scan alone; the expert drives from the same starts. "
+        "Success is judged on the pose the run ends in. " + _PAPER_CLOSED_LOOP,
+        "",
+        *_closed_loop_rows(results),
+        "",
+        "## Wall times (s)",
+        "",
+        "| stage | seconds |",
+        "|---|---|",
+        *[f"| {stage} | {seconds} |" for stage, seconds in timings.items()],
+        "",
+        "## Figures",
+        *_figures(results, out),
+        "",
+        "## Configs",
+        "",
+        "```json",
+        json.dumps(
+            [
+                {"training": r["training"].__dict__, "dataset": str(r["data"]), "checkpoint": str(r["checkpoint"])}
+                for r in results
+            ],
+            indent=2,
+        ),
+        "```",
+        "",
+    ]
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    return report

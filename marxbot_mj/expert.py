@@ -54,6 +54,9 @@ class ExpertConfig:
     detour_margin: float = 0.09  # m: robot radius + 5 mm
     detour_front: tuple[float, float] = (0.35, 0.45)  # m: waypoint beside the opening (y mirrored)
     detour_back: tuple[float, float] = (-0.35, 0.40)  # m: waypoint beside the back wall
+    detour_exit: tuple[float, float] = (0.9, 0.7)  # m: x of the waypoint straight out of the
+    # cavity, and the x past which it is released (a robot in the cavity facing out in forward
+    # gear cannot turn round between the arms)
     # Ours, off in the paper's law: enter the reverse gear only facing the goal heading (within
     # 90 deg), the overshoot it is meant for; a robot in the strip facing away drives out forwards
     # instead of reversing into the cavity.
@@ -79,7 +82,7 @@ class ExpertConfig:
                     raise ValueError(f"ExpertConfig.{name} must be a bool, got {value!r}")
                 object.__setattr__(self, name, bool(value))
                 continue
-            if name in ("detour_front", "detour_back"):
+            if name in ("detour_front", "detour_back", "detour_exit"):
                 try:
                     pair = tuple(_real(name, v) for v in value)
                 except TypeError as exc:
@@ -328,6 +331,7 @@ class Expert:
             raise ValueError(f"n_runs must be a non-negative int, got {n_runs!r}")
         self._reverse = np.zeros(int(n_runs), dtype=bool)
         self._side = np.zeros(int(n_runs))  # detour side (+1 / -1) while detouring, else 0
+        self._exiting = np.zeros(int(n_runs), dtype=bool)  # driving straight out of the cavity
 
     def reset_slots(self, slots: np.ndarray) -> None:
         """New runs start in rows `slots`: forward gear, no detour side."""
@@ -335,6 +339,7 @@ class Expert:
             raise RuntimeError("Expert.reset(n_runs) has not been called")
         self._reverse[slots] = False
         self._side[slots] = 0.0
+        self._exiting[slots] = False
 
     @property
     def reverse(self) -> np.ndarray:
@@ -387,16 +392,27 @@ class Expert:
             gear = np.where(mask, gear, prev)
         self._reverse = gear
         if self.config.detour:
-            goal = self._detour_targets(robot, np.broadcast_to(goal, robot.shape), active)
+            goal = self._detour_targets(robot, np.broadcast_to(goal, robot.shape), active, gear)
         v, omega = unicycle_command(robot, goal, self.config, gear)
         return wheel_speeds(v, omega, self.config)
 
-    def _detour_targets(self, robot: np.ndarray, goal: np.ndarray, active) -> np.ndarray:
+    def _detour_targets(
+        self, robot: np.ndarray, goal: np.ndarray, active, reverse: np.ndarray
+    ) -> np.ndarray:
         """The goal where the straight line to it is clear; else the front waypoint beside the
         station, or the back one where even that line is blocked. The side is kept per run from
-        the step the detour starts, so a robot right behind the station does not dither."""
+        the step the detour starts, so a robot right behind the station does not dither. A robot
+        in the cavity in forward gear first drives straight out to the exit waypoint."""
         cfg = self.config
         xy = robot[:, :2]
+        back_wall, arm_front, arm_inner = _STATION_BOXES[2, 1], _STATION_BOXES[0, 1], _STATION_BOXES[0, 2]
+        in_cavity = (
+            (xy[:, 0] > back_wall) & (xy[:, 0] < arm_front) & (np.abs(xy[:, 1]) < arm_inner) & ~reverse
+        )
+        exiting = (self._exiting | in_cavity) & (xy[:, 0] < cfg.detour_exit[1])
+        if active is not None:
+            exiting = np.where(np.asarray(active, bool), exiting, self._exiting)
+        self._exiting = exiting
         blocked = segment_blocked(xy, goal[:, :2], cfg.detour_margin)
         side = np.where(
             blocked, np.where(self._side != 0, self._side, np.where(xy[:, 1] < 0, -1.0, 1.0)), 0.0
@@ -413,4 +429,6 @@ class Expert:
         )
         front_blocked = segment_blocked(xy, front[:, :2], cfg.detour_margin)
         waypoint = np.where(front_blocked[:, None], back, front)
-        return np.where(blocked[:, None], waypoint, goal)
+        target = np.where(blocked[:, None], waypoint, goal)
+        exit_pose = np.array([cfg.detour_exit[0], 0.0, 0.0])
+        return np.where(exiting[:, None], exit_pose, target)

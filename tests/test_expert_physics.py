@@ -28,3 +28,14 @@ def test_clearance_expert_beats_the_paper_law_behind_the_station(tmp_path):
         results = {run: result for run, _, result in runner.run(starts, goals)}
         reached[name] = [results[i]["reached"] for i in range(3)]
     assert not any(reached["paper"]) and all(reached["clearance"]), reached
+
+
+def test_clearance_expert_drives_out_of_the_cavity_first():
+    """The paper's demo start at the station centre facing out: turning between the arms pins
+    the robot; driving out first reaches the goal."""
+    from marxbot_mj.batch import BatchRunner, RunnerConfig
+    from marxbot_mj.constants import FIXED_GOAL
+
+    runner = BatchRunner(RunnerConfig(), 1, expert_config("clearance", "fixed_goal"))
+    [(_, _, result)] = list(runner.run(np.array([[0.0, 0.0, 0.0]]), np.array([FIXED_GOAL])))
+    assert result["reached"], result

@@ -168,6 +168,8 @@ class BatchRunner:
         contact = np.zeros(n, bool)
         rngs: list[np.random.Generator | None] = [None] * n
         next_run, steps_done = 0, 0
+        distance = np.zeros((n, C.SCAN_RAYS), np.float32)
+        colour = np.zeros((n, C.SCAN_RAYS, 3), np.float32)
 
         def fill(slots: np.ndarray) -> None:
             nonlocal next_run
@@ -191,8 +193,10 @@ class BatchRunner:
             rows = np.flatnonzero(active)
             tr = t[rows]
             poses = self.poses(n)
-            distance, colour = np.zeros((n, C.SCAN_RAYS), np.float32), np.zeros((n, C.SCAN_RAYS, 3), np.float32)
-            distance[rows], colour[rows] = self.scan(rows, poses[rows])
+            if len(rows) == n:
+                distance, colour = self.scan(rows, poses)
+            else:  # rows of empty slots keep stale values; their commands are ignored
+                distance[rows], colour[rows] = self.scan(rows, poses[rows])
             pos_err, head_err = pose_errors(poses, goals)
             reached = goal_reached(pos_err, head_err)
             newly = reached & (first_reached < 0) & active

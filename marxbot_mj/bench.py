@@ -76,32 +76,42 @@ def bench_physics(seconds: float = 2.0) -> dict[str, Any]:
     return result
 
 
-def _bare_batch_control_steps_per_s(runs: int, threads: int, seconds: float) -> float:
-    """Control steps/s of bare batched mj_step on the same scene, batch size and threads."""
-    from marxbot_mj.generate import GenerateConfig, draw_runs, make_runner
+def _bare_replay_control_steps_per_s(dataset_dir: str, threads: int) -> float:
+    """Control steps/s of bare batched mj_step doing exactly the generation's physics: every run
+    restarted from its initial pose and driven by its recorded wheel commands, all runs at once
+    (the batch never drains before the end), same threads, no scans, expert, policy or writes."""
+    from marxbot_mj.dataset import Dataset
+    from marxbot_mj.generate import GenerateConfig, make_runner
 
-    config = GenerateConfig(runs=runs)
-    runner = make_runner(config, threads)
-    initial, _ = draw_runs(config)
-    n = runner.capacity
-    runner.batch.reset()
-    runner.qpos[:n] = runner.model.qpos0
-    runner.qpos[:n, :2] = initial[:n, :2]
-    runner.ctrl[:n] = (0.2, 0.25)
-    runner.batch.forward()
+    ds = Dataset.open(dataset_dir)
+    runner = make_runner(GenerateConfig(runs=ds.num_runs), threads, slots=ds.num_runs)
+    commands = ds.steps(keys=["applied_command"])["applied_command"].astype(np.float64)
+    starts = np.concatenate([[0], ds.episode_ends[:-1]])
+    lengths = ds.episode_ends - starts
     substeps = round(C.CONTROL_TIMESTEP / runner.model.opt.timestep)
-    rate = _rate(lambda: runner.batch.step(nstep=substeps), seconds)
-    return rate * n
+    stepping = 0.0
+    for first in range(0, ds.num_runs, runner.capacity):
+        runs = np.arange(first, min(first + runner.capacity, ds.num_runs))
+        slots = np.arange(len(runs))
+        runner._start(slots, ds.runs["initial_pose"][runs])
+        for t in range(int(lengths[runs].max())):
+            active = lengths[runs] > t
+            rows = slots[active]
+            runner.ctrl[rows] = commands[starts[runs[active]] + t]
+            begin = time.perf_counter()
+            runner.batch.step(rows, nstep=substeps)
+            stepping += time.perf_counter() - begin
+    return float(lengths.sum()) / stepping
 
 
-def bench_generate(runs: int = 2000, threads: int = 0, seconds: float = 3.0) -> dict[str, Any]:
+def bench_generate(runs: int = 2000, threads: int = 0) -> dict[str, Any]:
     """Task 1 dataset generation (expert, scans, dataset writing) vs bare batched physics."""
     from marxbot_mj.generate import GenerateConfig, generate
 
     config = GenerateConfig(runs=runs)
-    bare = _bare_batch_control_steps_per_s(runs, threads, seconds)
     with tempfile.TemporaryDirectory() as out:
         summary = generate(config, out, threads=threads, progress=False)
+        bare = _bare_replay_control_steps_per_s(out, threads)
     ours = summary["control_steps_per_s"]
     result = {
         "machine": machine(),
@@ -119,7 +129,7 @@ def bench_generate(runs: int = 2000, threads: int = 0, seconds: float = 3.0) -> 
         f"generate {runs} Task 1 runs ({result['samples']:,} samples) in {result['wall_seconds']} s "
         f"on {result['threads']} threads: {ours:,.0f} control steps/s "
         f"({result['sim_seconds_per_wall_second']} simulated s per wall s)\n"
-        f"bare batched mj_step, same scene: {bare:,.0f} control steps/s -> ratio "
+        f"bare batched mj_step replaying the same runs' commands: {bare:,.0f} control steps/s -> ratio "
         f"{result['ratio_to_bare_physics']:.2f}"
     )
     return result

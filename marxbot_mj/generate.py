@@ -146,22 +146,25 @@ def generate(
     done = writer.completed_runs
     bar = tqdm(total=config.runs, initial=done, unit="run", disable=not progress, desc=policy_name[:24])
     ready: list[tuple[int, dict, dict]] = []
-    # Compression and file writes overlap the simulation; one block in flight at a time.
+    # Assembling, compressing and writing blocks overlap the simulation, in run order.
     pool = ThreadPoolExecutor(max_workers=1)
     in_flight: list[Future] = []
 
-    def write() -> None:
-        while in_flight:
-            in_flight.pop().result()
-        if not ready:
-            return
-        ids = np.array([run for run, _, _ in ready])
-        steps = {k: np.concatenate([s[k] for _, s, _ in ready]) for k in ready[0][1]}
-        runs = {k: np.array([r[k] for _, _, r in ready]) for k in ("length", "steps_to_goal", "reached", "final_pose")}
+    def append(block: list[tuple[int, dict, dict]]) -> None:
+        ids = np.array([run for run, _, _ in block])
+        steps = {k: np.concatenate([s[k] for _, s, _ in block]) for k in block[0][1]}
+        keys = ("length", "steps_to_goal", "reached", "final_pose")
+        runs = {k: np.array([r[k] for _, _, r in block]) for k in keys}
         runs.update(seed=run_state[ids], initial_pose=initial[ids], goal_pose=goals[ids], split=splits[ids])
         runs["steps_to_goal"] = runs["steps_to_goal"].astype(np.int32)
-        in_flight.append(pool.submit(writer.append, steps, runs))
-        ready.clear()
+        writer.append(steps, runs)
+
+    def write(wait: bool = False) -> None:
+        if ready:
+            in_flight.append(pool.submit(append, list(ready)))
+            ready.clear()
+        while in_flight and (wait or in_flight[0].done()):
+            in_flight.pop(0).result()  # re-raises a failed write
 
     pending: dict[int, tuple[dict, dict]] = {}
     next_run, simulated = done, 0
@@ -182,8 +185,7 @@ def generate(
             if len(ready) >= FLUSH_RUNS:
                 write()
     finally:  # on Ctrl-C or a crash too: keep every run that is complete and in order
-        write()
-        write()  # waits for the last block
+        write(wait=True)
         pool.shutdown()
         bar.close()
     summary = summarize(out, time.perf_counter() - started, simulated)

@@ -11,7 +11,7 @@ from training.models import PRESETS, ModelConfig, build_model, parameter_count, 
 
 
 def _scan(batch: int, seed: int = 0) -> torch.Tensor:
-    """(B, 4, 180) scans with long constant stretches, as real scans have (ties in the max pool)."""
+    """(B, 4, 180) scans with long constant stretches, as real scans have (pool-window ties)."""
     g = torch.Generator().manual_seed(seed)
     x = torch.rand(batch, 180, 4, generator=g)
     x[:, 100:150] = x[:, 100:101]
@@ -21,8 +21,13 @@ def _scan(batch: int, seed: int = 0) -> torch.Tensor:
 
 @pytest.mark.parametrize(
     "name, count",
-    [("baseline", 209_306), ("baseline+dropout", 209_306), ("maxpool", 263_530),
-     ("maxpool+dropout", 263_530), ("task2", 264_042)],
+    [
+        ("baseline", 209_306),
+        ("baseline+dropout", 209_306),
+        ("maxpool", 263_530),
+        ("maxpool+dropout", 263_530),
+        ("task2", 264_042),
+    ],
 )
 def test_parameter_counts_match_the_paper(name, count):
     # The original: baseline ~209 k, max pooling ~264 k (+ 4 x 128 goal weights in Task 2).
@@ -49,8 +54,9 @@ def test_goal_input_is_required_exactly_when_goal_conditioned():
         build_model(PRESETS["baseline"])(torch.zeros(2, 180, 4))
 
 
-@pytest.mark.parametrize("bad", [{"arch": "resnet"}, {"dropout": 1.0}, {"dropout": -0.1},
-                                 {"goal_conditioned": 1}])
+@pytest.mark.parametrize(
+    "bad", [{"arch": "resnet"}, {"dropout": 1.0}, {"dropout": -0.1}, {"goal_conditioned": 1}]
+)
 def test_model_config_is_validated(bad):
     with pytest.raises(ValueError):
         ModelConfig(**bad)
@@ -119,11 +125,19 @@ def test_cpu_path_computes_what_the_reference_modules_compute(name, mode, monkey
     torch.manual_seed(6)
     out_reference = reference(scan, goal)
     torch.testing.assert_close(out_fast, out_reference, rtol=1e-5, atol=1e-6)
+    before_pool = ("norm.", "convs.0.", "convs.1.") if fast.pool else ()
     for (key, p), q in zip(fast.named_parameters(), reference.parameters(), strict=True):
-        torch.testing.assert_close(p.grad, q.grad, rtol=1e-4, atol=1e-6, msg=key)
+        if key.startswith(before_pool):
+            # Values in a pool window that are equal, or equal to the last bit, can round
+            # differently in the two implementations, so either may get the gradient: compare
+            # against the largest.
+            assert (p.grad - q.grad).abs().max() <= 5e-3 * q.grad.abs().max(), key
+        else:
+            torch.testing.assert_close(p.grad, q.grad, rtol=1e-4, atol=1e-7, msg=key)
     for key, buffer in fast.state_dict().items():  # BatchNorm running statistics
-        torch.testing.assert_close(buffer, reference.state_dict()[key], rtol=1e-5, atol=1e-7,
-                                   msg=key)
+        torch.testing.assert_close(
+            buffer, reference.state_dict()[key], rtol=1e-5, atol=1e-7, msg=key
+        )
 
 
 def test_cpu_path_runs_under_inference_mode():

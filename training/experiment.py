@@ -99,7 +99,8 @@ def run_experiment(
         checkpoint = train_one(training, preset, data, out / training.name / "train", timer)
         metrics = evaluate_one(training, preset, checkpoint, out / training.name / "eval", timer, threads)
         results.append({"training": training, "data": data, "checkpoint": checkpoint, "closed_loop": metrics})
-    return write_report(preset, out, results, timer.times)
+        report = write_report(preset, out, results, timer.times)  # after each: partial runs read
+    return report
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -96,6 +96,11 @@ def write_report(preset: Preset, out: Path, results: list[dict], timings: dict[s
         f"{preset.max_epochs} epochs with early stopping after {preset.patience}, "
         f"{preset.eval_runs} closed-loop runs from unseen starts (seed 1; data seed 0).",
         *[f"\n**Differs from the paper:** {note}" for note in preset.notes],
+        *(
+            [f"\n**Partial:** {len(results)} of {len(preset.trainings)} trainings are done; "
+             f"run the same command again to continue."]
+            if len(results) < len(preset.trainings) else []
+        ),
         "",
         "## Offline: validation set",
         "",

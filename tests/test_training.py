@@ -1,0 +1,264 @@
+"""Data, training loop, early stopping, resume, metrics, policy and benchmark, on tiny datasets."""
+
+import argparse
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from training import bench
+from training.checkpoint import CheckpointError, load_checkpoint, load_model
+from training.data import DataError, load_splits, write_synthetic_dataset
+from training.metrics import r2_original, r2_score, regression_metrics, velocities
+from training.models import PRESETS, ModelConfig, build_model
+from training.policy import NetworkPolicy
+from training.train import (
+    TrainConfig,
+    add_arguments,
+    config_from_args,
+    loss_function,
+    main,
+    train,
+    train_step,
+)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    # Tiny batches: on a shared 2-core machine every 2-thread op can wait for a busy core, which
+    # made these tests 10x slower under load. (test_models covers the 2-worker path.)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_synthetic_dataset(tmp_path_factory.mktemp("data"), runs=20, steps_per_run=16)
+
+
+def _config(**changes) -> TrainConfig:
+    small = dict(model=ModelConfig("baseline"), batch_size=64, max_epochs=3, patience=20)
+    return TrainConfig(**{**small, **changes})
+
+
+def test_splits_hold_inputs_and_targets(dataset):
+    splits = load_splits(dataset, goal=False)
+    assert {k: len(v) for k, v in splits.items()} == {"train": 224, "validation": 48, "test": 48}
+    train_split = splits["train"]
+    assert train_split.scan.shape == (224, 180, 4) and train_split.scan.dtype == torch.float32
+    assert train_split.goal is None and train_split.target.shape == (224, 2)
+    steps = dataset.steps("train", ["scan_distance", "scan_colour", "applied_command"])
+    # channels R, G, B, distance in scan index order
+    np.testing.assert_array_equal(train_split.scan[..., 3].numpy(), steps["scan_distance"])
+    np.testing.assert_array_equal(train_split.scan[..., :3].numpy(), steps["scan_colour"])
+    np.testing.assert_array_equal(train_split.target.numpy(), steps["applied_command"])
+    raw = load_splits(dataset, goal=True, target="expert_command")["train"]
+    assert raw.goal.shape == (224, 4)
+    torch.testing.assert_close(raw.goal[:, 2] ** 2 + raw.goal[:, 3] ** 2, torch.ones(224))
+    assert (raw.target.abs() > 0.3).any() and not (train_split.target.abs() > 0.3 + 1e-6).any()
+
+
+def test_batches_are_views_of_every_sample_once(dataset):
+    split = load_splits(dataset, goal=False)["train"]
+    seen = [t for _, _, t in split.batches(50, torch.Generator().manual_seed(0))]
+    assert [len(t) for t in seen] == [50, 50, 50, 50, 24]
+    order = torch.cat(seen)
+    assert not torch.equal(order, split.target)  # shuffled ...
+    assert sorted(map(tuple, order.tolist())) == sorted(map(tuple, split.target.tolist()))
+    scan, _, _ = next(split.batches(8))
+    assert scan.shape == (8, 4, 180)
+
+
+def test_user_errors_name_the_problem(tmp_path, dataset):
+    with pytest.raises(DataError, match="does not exist"):
+        train(_config(), tmp_path / "missing", tmp_path / "out")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="not a dataset"):
+        train(_config(), tmp_path / "empty", tmp_path / "out")
+    ring = write_synthetic_dataset(tmp_path / "ring", runs=8, steps_per_run=4, task="ring_goal")
+    with pytest.raises(DataError, match="goal-conditioned"):
+        load_splits(ring, goal=False)
+
+
+def test_a_tiny_batch_overfits():
+    torch.manual_seed(0)
+    model = build_model(ModelConfig("maxpool"))
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    scan, target = torch.rand(16, 4, 180), 0.3 * torch.rand(16, 2) - 0.15
+    loss_fn = loss_function("mse")
+    first = train_step(model, optimizer, loss_fn, scan, None, target)
+    for _ in range(150):
+        last = train_step(model, optimizer, loss_fn, scan, None, target)
+    assert last < first / 100
+
+
+def test_training_learns_and_writes_its_run_folder(tmp_path, dataset):
+    out = tmp_path / "run"
+    path = train(_config(max_epochs=8), dataset.path, out, progress=False, log=lambda _: None)
+    assert path == out / "checkpoint.safetensors"
+    info = load_checkpoint(path).info
+    history = info["history"]
+    assert len(history) == 8 and history[-1]["val_loss"] < history[0]["val_loss"] / 2
+    assert info["dataset"]["identity"] == dataset.identity
+    assert info["train"]["model"] == {"arch": "baseline", "dropout": 0.0, "goal_conditioned": False}
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["splits"]) == {"train", "validation", "test"}
+    for quantity in ("linear_velocity", "angular_velocity", "left_wheel", "right_wheel"):
+        assert set(metrics["splits"]["validation"][quantity]) == {"r2", "r2_original", "rmse"}
+    assert metrics["splits"]["validation"]["angular_velocity"]["r2"] > 0.3  # it learned to turn
+    assert json.loads((out / "config.json").read_text())["train"]["batch_size"] == 64
+    for name in ("loss_curves", "scatter_validation", "scatter_test"):
+        assert (out / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    assert "R²" in (out / "README.md").read_text()
+
+
+def test_early_stopping_restores_the_best_epochs_weights(tmp_path, dataset):
+    config = _config(lr=1e-2, patience=2, max_epochs=40)
+    path = train(config, dataset.path, tmp_path / "run", progress=False, log=lambda _: None)
+    checkpoint = load_checkpoint(path)
+    history, best = checkpoint.info["history"], checkpoint.info["best_epoch"]
+    assert checkpoint.info["stopped"] == "early_stopping"
+    assert len(history) == best + 2
+    val = load_splits(dataset, goal=False)["validation"]
+    scan, _, target = next(val.batches(len(val)))
+    losses = {}
+    for which in ("model", "last"):
+        with torch.inference_mode():
+            model = load_model(checkpoint, which=which)
+            losses[which] = float(torch.nn.functional.mse_loss(model(scan), target))
+    assert losses["model"] == pytest.approx(history[best - 1]["val_loss"], rel=1e-5)
+    assert losses["last"] == pytest.approx(history[-1]["val_loss"], rel=1e-5)
+    assert losses["model"] < losses["last"]
+
+
+def test_resume_continues_exactly_where_it_stopped(tmp_path, dataset):
+    config = _config(model=PRESETS["maxpool+dropout"], max_epochs=4)
+    straight = train(config, dataset.path, tmp_path / "a", progress=False, log=lambda _: None)
+    train(
+        _config(model=PRESETS["maxpool+dropout"], max_epochs=2),
+        dataset.path,
+        tmp_path / "b",
+        progress=False,
+        log=lambda _: None,
+    )
+    resumed = train(config, dataset.path, tmp_path / "b", progress=False, log=lambda _: None)
+    a, b = load_checkpoint(straight), load_checkpoint(resumed)
+    assert [h["val_loss"] for h in a.info["history"]] == [h["val_loss"] for h in b.info["history"]]
+    for key, value in a.last.items():
+        assert torch.equal(value, b.last[key]), key
+
+
+def test_resume_refuses_another_architecture_or_dataset(tmp_path, dataset):
+    out = tmp_path / "run"
+    train(_config(max_epochs=1), dataset.path, out, progress=False, log=lambda _: None)
+    with pytest.raises(CheckpointError, match="baseline network; this run asks for maxpool"):
+        train(_config(model=ModelConfig("maxpool")), dataset.path, out, progress=False)
+    other = write_synthetic_dataset(tmp_path / "other", runs=20, steps_per_run=16, seed=1)
+    with pytest.raises(CheckpointError, match="identity"):
+        train(_config(max_epochs=2), other.path, out, progress=False)
+    with pytest.raises(CheckpointError, match="loss"):
+        train(_config(max_epochs=2, loss="smooth_l1"), dataset.path, out, progress=False)
+
+
+def test_command_line_arguments(tmp_path, dataset):
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--data", str(dataset.path), "--arch", "task2", "--out", "x"])
+    config = config_from_args(args)
+    assert config.model == PRESETS["task2"] and config.loss == "mse" and config.seed == 0
+    assert config.batch_size == 16384 and config.max_epochs == 500 and config.patience == 20
+    args = parser.parse_args(
+        [
+            "--data",
+            str(dataset.path),
+            "--arch",
+            "maxpool",
+            "--dropout",
+            "0.5",
+            "--loss",
+            "smooth_l1",
+            "--out",
+            str(tmp_path / "run"),
+            "--max-epochs",
+            "1",
+            "--batch-size",
+            "128",
+            "--no-progress",
+        ]
+    )
+    assert config_from_args(args).model == PRESETS["maxpool+dropout"]
+    assert main(args) == 0
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--data", "d", "--arch", "baseline", "--out", "o", "--dropout", "1.5"])
+
+
+def test_train_config_is_validated():
+    with pytest.raises(ValueError, match="loss"):
+        TrainConfig(loss="l1")
+    with pytest.raises(ValueError, match="batch_size"):
+        TrainConfig(batch_size=0)
+    with pytest.raises(ValueError, match="device"):
+        TrainConfig(device="tpu")
+    config = TrainConfig(model=PRESETS["task2"], loss="smooth_l1", seed=3)
+    assert TrainConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(ValueError, match="unknown"):
+        TrainConfig.from_dict({**config.to_dict(), "epochs": 3})
+
+
+def test_r2_and_the_originals_r2():
+    target = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+    assert r2_score(target, target) == 1.0
+    assert r2_score(0.5 * target, target) == pytest.approx(0.75)  # 1 - 0.25 SS_tot / SS_tot
+    assert r2_original(0.5 * target + 3, target) == pytest.approx(1.0)  # forgives a linear map
+    assert r2_score(np.full(5, target.mean()), target) == 0.0
+    v = velocities(np.array([[0.1, 0.2]]))
+    assert v["linear_velocity"][0] == pytest.approx(0.15)
+    assert v["angular_velocity"][0] == pytest.approx(0.1 / 0.15)
+    wheels = np.random.default_rng(0).uniform(-0.3, 0.3, (100, 2))
+    metrics = regression_metrics(wheels, wheels)
+    assert all(m["r2"] == pytest.approx(1.0) and m["rmse"] == 0.0 for m in metrics.values())
+
+
+def test_policy_drives_from_a_checkpoint(tmp_path):
+    writer = write_synthetic_dataset(tmp_path / "ring", runs=20, steps_per_run=8, task="ring_goal")
+    config = _config(model=PRESETS["task2"], max_epochs=1)
+    path = train(config, writer.path, tmp_path / "run", progress=False, log=lambda _: None)
+    policy = NetworkPolicy.from_checkpoint(path)
+    assert policy.is_goal_conditioned
+    policy.reset(5)
+    steps = writer.steps("test", ["scan_distance", "scan_colour", "goal_pose"])
+    yaw = steps["goal_pose"][:5, 2]
+    obs = SimpleNamespace(
+        scan_distance=steps["scan_distance"][:5],
+        scan_colour=steps["scan_colour"][:5],
+        goal=np.stack([*steps["goal_pose"][:5, :2].T, np.cos(yaw), np.sin(yaw)], -1).astype(
+            np.float32
+        ),
+    )
+    speeds = policy(obs)
+    assert speeds.shape == (5, 2) and speeds.dtype == np.float64
+    assert np.all(np.abs(speeds) <= 0.30)
+    model = load_model(path)
+    scan = torch.from_numpy(np.concatenate([obs.scan_colour, obs.scan_distance[..., None]], -1))
+    with torch.no_grad():
+        expected = model(scan.transpose(1, 2), torch.from_numpy(obs.goal)).clamp(-0.3, 0.3)
+    np.testing.assert_allclose(speeds, expected.double().numpy(), rtol=1e-6)
+
+
+def test_benchmark_reports_rate_and_ratio(tmp_path):
+    result = bench.bench_train(
+        tmp_path / "b.json",
+        networks=["baseline"],
+        batch_size=128,
+        steps=1,
+        warmup=0,
+        matmul_size=128,
+        log=lambda _: None,
+    )
+    assert result["baseline"]["samples_per_s"] > 0 and 0 < result["baseline"]["flops_ratio"] < 2
+    assert result["matmul_flops_per_s"] > 0
+    assert json.loads((tmp_path / "b.json").read_text())["batch_size"] == 128

@@ -1,0 +1,60 @@
+"""Training figures as PNG: loss curves, and prediction against target for both velocities."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never opens a window
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from training.metrics import UNITS, r2_original, r2_score, velocities  # noqa: E402
+
+MAX_POINTS = 20000  # scatter plots subsample to this many points (seeded)
+
+
+def plot_loss_curves(history: list[dict[str, Any]], path: str | Path, best_epoch: int) -> Path:
+    epochs = [h["epoch"] for h in history]
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    ax.plot(epochs, [h["train_loss"] for h in history], label="train")
+    ax.plot(epochs, [h["val_loss"] for h in history], label="validation")
+    ax.axvline(best_epoch, color="grey", linestyle=":", label=f"best (epoch {best_epoch})")
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss")
+    ax.legend()
+    return _save(fig, path)
+
+
+def plot_scatter(
+    prediction: np.ndarray, target: np.ndarray, path: str | Path, split: str = "validation"
+) -> Path:
+    """Linear and angular velocity, prediction against target, R² in the titles."""
+    predicted, true = velocities(prediction), velocities(target)
+    rows = np.arange(len(target))
+    if len(rows) > MAX_POINTS:
+        rows = np.sort(np.random.default_rng(0).choice(rows, MAX_POINTS, replace=False))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), constrained_layout=True)
+    for ax, q in zip(axes, ("linear_velocity", "angular_velocity"), strict=True):
+        t, p = true[q][rows], predicted[q][rows]
+        ax.scatter(t, p, s=2, alpha=0.3, linewidths=0)
+        lo, hi = float(min(t.min(), p.min())), float(max(t.max(), p.max()))
+        ax.plot([lo, hi], [lo, hi], color="black", linewidth=0.8)
+        ax.set_title(
+            f"{q.replace('_', ' ')} ({split})\nR² {r2_score(predicted[q], true[q]):.3f}, "
+            f"original's R² (corr²) {r2_original(predicted[q], true[q]):.3f}"
+        )
+        ax.set_xlabel(f"target ({UNITS[q]})")
+        ax.set_ylabel(f"prediction ({UNITS[q]})")
+    return _save(fig, path)
+
+
+def _save(fig: plt.Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

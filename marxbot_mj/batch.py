@@ -72,7 +72,9 @@ class BatchRunner:
         self.config = config
         self.model = build_model(config.station, rangefinders=False)
         self.capacity = capacity
-        self.batch = mujoco.batch.Batch(self.model, capacity, nthread=config.threads, persistent=True)
+        self.batch = mujoco.batch.Batch(
+            self.model, capacity, nthread=config.threads, persistent=True
+        )
         self.expert_config = expert_config
         m = self.model
         self._substeps = int(round(C.CONTROL_TIMESTEP / m.opt.timestep))
@@ -85,7 +87,8 @@ class BatchRunner:
         self._rest_z = resting_height(m)
         self._colours = scanner.geom_colours(m)
         self._actuators = [
-            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in (C.LEFT_MOTOR, C.RIGHT_MOTOR)
+            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n)
+            for n in (C.LEFT_MOTOR, C.RIGHT_MOTOR)
         ]
         self.qpos = self.batch.bind("qpos")
         self.qvel = self.batch.bind("qvel")
@@ -112,7 +115,9 @@ class BatchRunner:
         self.batch.reset(slots, stage=mujoco.mjtStage.mjSTAGE_NONE)
         q = self._q
         self.qpos[slots] = self.model.qpos0
-        self.qpos[slots, q : q + 3] = np.column_stack([poses[:, :2], np.full(len(slots), self._rest_z)])
+        self.qpos[slots, q : q + 3] = np.column_stack(
+            [poses[:, :2], np.full(len(slots), self._rest_z)]
+        )
         yaw = poses[:, 2]
         self.qpos[slots, q + 3 : q + 7] = np.column_stack(
             [np.cos(yaw / 2), np.zeros(len(slots)), np.zeros(len(slots)), np.sin(yaw / 2)]
@@ -205,10 +210,14 @@ class BatchRunner:
             if policy is None:
                 command = clamped.astype(np.float64)
             else:
-                obs = BatchObservation(distance, colour, goal_observation(goals), poses, goals, active, int(t.max()))
+                obs = BatchObservation(
+                    distance, colour, goal_observation(goals), poses, goals, active, int(t.max())
+                )
                 command = np.asarray(policy(obs), np.float64)
                 if command.shape != (n, 2) or not np.all(np.isfinite(command[rows])):
-                    raise ValueError(f"policy must return finite ({n}, 2) wheel speeds, got {command.shape}")
+                    raise ValueError(
+                        f"policy must return finite ({n}, 2) wheel speeds, got {command.shape}"
+                    )
                 command = np.clip(command, -C.MAX_WHEEL_SPEED, C.MAX_WHEEL_SPEED)
             applied = command
             if cfg.wheel_noise:
@@ -216,10 +225,17 @@ class BatchRunner:
                 for i in rows:
                     applied[i] *= 1 + rngs[i].uniform(-1, 1, 2) * cfg.wheel_noise
             for key, value in (
-                ("scan_distance", distance), ("scan_colour", colour), ("robot_pose", poses),
-                ("goal_pose", goals), ("expert_command", raw), ("expert_command_clamped", clamped),
-                ("applied_command", applied), ("position_error", pos_err),
-                ("heading_error", head_err), ("goal_reached", reached), ("station_contact", contact),
+                ("scan_distance", distance),
+                ("scan_colour", colour),
+                ("robot_pose", poses),
+                ("goal_pose", goals),
+                ("expert_command", raw),
+                ("expert_command_clamped", clamped),
+                ("applied_command", applied),
+                ("position_error", pos_err),
+                ("heading_error", head_err),
+                ("goal_reached", reached),
+                ("station_contact", contact),
             ):
                 rec[key][tr, rows] = value[rows]
 

@@ -45,7 +45,10 @@ def bench_physics(seconds: float = 2.0) -> dict[str, Any]:
     from marxbot_mj.physics import Physics
 
     result: dict[str, Any] = {"machine": machine()}
-    for label, rangefinders in (("mj_step_per_s", False), ("mj_step_with_rangefinders_per_s", True)):
+    for label, rangefinders in (
+        ("mj_step_per_s", False),
+        ("mj_step_with_rangefinders_per_s", True),
+    ):
         model = build_model("poly", rangefinders=rangefinders)
         data = mujoco.MjData(model)
         data.qpos[:2] = (1.0, 0.5)
@@ -126,10 +129,12 @@ def bench_generate(runs: int = 2000, threads: int = 0) -> dict[str, Any]:
         "reached_fraction": summary["reached_fraction"],
     }
     print(
-        f"generate {runs} Task 1 runs ({result['samples']:,} samples) in {result['wall_seconds']} s "
+        f"generate {runs} Task 1 runs ({result['samples']:,} samples) in "
+        f"{result['wall_seconds']} s "
         f"on {result['threads']} threads: {ours:,.0f} control steps/s "
         f"({result['sim_seconds_per_wall_second']} simulated s per wall s)\n"
-        f"bare batched mj_step replaying the same runs' commands: {bare:,.0f} control steps/s -> ratio "
+        f"bare batched mj_step replaying the same runs' commands: {bare:,.0f} control steps/s "
+        "-> ratio "
         f"{result['ratio_to_bare_physics']:.2f}"
     )
     return result

@@ -56,7 +56,9 @@ RUN_KEYS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "split": ((), "uint8", "0 train, 1 validation, 2 test"),
 }
 _STEP_CHUNK = 8192
-_COMPRESSOR = BloscCodec(cname="zstd", clevel=1, shuffle="shuffle")  # 4x faster reads than 3, 5 % larger
+_COMPRESSOR = BloscCodec(
+    cname="zstd", clevel=1, shuffle="shuffle"
+)  # 4x faster reads than 3, 5 % larger
 
 
 class DatasetError(ValueError):
@@ -132,9 +134,7 @@ class DatasetWriter:
                         dtype=dtype,
                         compressors=_COMPRESSOR,
                     )
-            self._group.create_array(
-                "meta/episode_ends", shape=(0,), chunks=(4096,), dtype="int64"
-            )
+            self._group.create_array("meta/episode_ends", shape=(0,), chunks=(4096,), dtype="int64")
             self._group.attrs.update({**attrs, "format": FORMAT, "version": VERSION})
             self._group.attrs["complete"] = False
 

@@ -405,9 +405,16 @@ class Expert:
         in the cavity in forward gear first drives straight out to the exit waypoint."""
         cfg = self.config
         xy = robot[:, :2]
-        back_wall, arm_front, arm_inner = _STATION_BOXES[2, 1], _STATION_BOXES[0, 1], _STATION_BOXES[0, 2]
+        back_wall, arm_front, arm_inner = (
+            _STATION_BOXES[2, 1],
+            _STATION_BOXES[0, 1],
+            _STATION_BOXES[0, 2],
+        )
         in_cavity = (
-            (xy[:, 0] > back_wall) & (xy[:, 0] < arm_front) & (np.abs(xy[:, 1]) < arm_inner) & ~reverse
+            (xy[:, 0] > back_wall)
+            & (xy[:, 0] < arm_front)
+            & (np.abs(xy[:, 1]) < arm_inner)
+            & ~reverse
         )
         exiting = (self._exiting | in_cavity) & (xy[:, 0] < cfg.detour_exit[1])
         if active is not None:

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import json
-from concurrent.futures import Future, ThreadPoolExecutor
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
@@ -28,7 +28,15 @@ _G = C.FIXED_GOAL[0]
 _DEMO_VARIOUS = list(
     zip(
         (_G, _G, 2 * _G, 2 * _G, 2 * _G, 2.0, 2.0),
-        (math.pi, -math.pi / 12, 3 * math.pi / 4, math.pi, 5 * math.pi / 4, -math.pi / 4, 7 * math.pi / 8),
+        (
+            math.pi,
+            -math.pi / 12,
+            3 * math.pi / 4,
+            math.pi,
+            5 * math.pi / 4,
+            -math.pi / 4,
+            7 * math.pi / 8,
+        ),
         (0.0, math.pi / 2, 5 * math.pi / 4, 0.0, math.pi / 2, -math.pi / 6, -math.pi / 6),
         strict=True,
     )
@@ -52,7 +60,8 @@ class GenerateConfig:
         check_station(self.station)
         if self.initial_poses not in INITIAL_POSES:
             raise ValueError(
-                f"unknown initial poses {self.initial_poses!r}: choose one of {', '.join(INITIAL_POSES)}"
+                f"unknown initial poses {self.initial_poses!r}: "
+                f"choose one of {', '.join(INITIAL_POSES)}"
             )
         if isinstance(self.runs, bool) or not isinstance(self.runs, int) or self.runs < 1:
             raise ValueError(f"runs must be a positive integer, got {self.runs!r}")
@@ -88,7 +97,11 @@ def draw_runs(config: GenerateConfig) -> tuple[np.ndarray, np.ndarray]:
             initial[i] = sample_initial_pose(goals[i], random)
         else:
             r, bearing, heading = DEMO_POSES[config.initial_poses][i]
-            initial[i] = [goals[i, 0] + r * math.cos(bearing), goals[i, 1] + r * math.sin(bearing), heading]
+            initial[i] = [
+                goals[i, 0] + r * math.cos(bearing),
+                goals[i, 1] + r * math.sin(bearing),
+                heading,
+            ]
     initial[:, 2] = (initial[:, 2] + math.pi) % (2 * math.pi) - math.pi
     return initial, goals
 
@@ -100,7 +113,9 @@ FLUSH_RUNS = 250  # completed runs written together
 def make_runner(config: GenerateConfig, threads: int, slots: int = SLOTS) -> BatchRunner:
     if slots < 1:
         raise ValueError(f"slots must be a positive integer, got {slots}")
-    runner_config = RunnerConfig(station=config.station, wheel_noise=config.wheel_noise, threads=threads)
+    runner_config = RunnerConfig(
+        station=config.station, wheel_noise=config.wheel_noise, threads=threads
+    )
     return BatchRunner(runner_config, min(slots, config.runs), config.expert)
 
 
@@ -144,7 +159,9 @@ def generate(
     }
     writer = DatasetWriter(out, attrs, overwrite=overwrite)
     done = writer.completed_runs
-    bar = tqdm(total=config.runs, initial=done, unit="run", disable=not progress, desc=policy_name[:24])
+    bar = tqdm(
+        total=config.runs, initial=done, unit="run", disable=not progress, desc=policy_name[:24]
+    )
     ready: list[tuple[int, dict, dict]] = []
     # Assembling, compressing and writing blocks overlap the simulation, in run order.
     pool = ThreadPoolExecutor(max_workers=1)
@@ -155,7 +172,9 @@ def generate(
         steps = {k: np.concatenate([s[k] for _, s, _ in block]) for k in block[0][1]}
         keys = ("length", "steps_to_goal", "reached", "final_pose")
         runs = {k: np.array([r[k] for _, _, r in block]) for k in keys}
-        runs.update(seed=run_state[ids], initial_pose=initial[ids], goal_pose=goals[ids], split=splits[ids])
+        runs.update(
+            seed=run_state[ids], initial_pose=initial[ids], goal_pose=goals[ids], split=splits[ids]
+        )
         runs["steps_to_goal"] = runs["steps_to_goal"].astype(np.int32)
         writer.append(steps, runs)
 
@@ -170,6 +189,7 @@ def generate(
     next_run, simulated = done, 0
     todo = slice(done, config.runs)
     try:
+
         def on_step(k: int) -> None:
             if k % 10 == 0:
                 bar.set_postfix_str(f"control step {k}")
@@ -207,7 +227,9 @@ def summarize(out: str | Path, wall_seconds: float, simulated_steps: int) -> dic
         "runs": ds.num_runs,
         "samples": ds.num_steps,
         "samples_per_split": {
-            name: int(np.sum(np.diff(np.concatenate([[0], ds.episode_ends]))[ds.runs["split"] == code]))
+            name: int(
+                np.sum(np.diff(np.concatenate([[0], ds.episode_ends]))[ds.runs["split"] == code])
+            )
             for code, name in enumerate(("train", "validation", "test"))
         },
         "reached_fraction": float(reached.mean()),
@@ -218,7 +240,9 @@ def summarize(out: str | Path, wall_seconds: float, simulated_steps: int) -> dic
         },
         "station_contact_fraction": float(touched.mean()),
         "wall_seconds": round(wall_seconds, 2),
-        "control_steps_per_s": round(simulated_steps / wall_seconds, 1) if simulated_steps else None,
+        "control_steps_per_s": round(simulated_steps / wall_seconds, 1)
+        if simulated_steps
+        else None,
     }
 
 

@@ -68,8 +68,16 @@ class Physics(dm_mujoco.Physics):
         """Place the robot level on the floor at rest; raises ValueError for a pose off it."""
         check_pose(x, y, yaw)
         ids = self._ids()
-        q, v = ids["root_qpos"], ids["root_qvel"]
-        self.data.qpos[q : q + 7] = [x, y, self._rest_z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        q = ids["root_qpos"]
+        self.data.qpos[q : q + 7] = [
+            x,
+            y,
+            self._rest_z,
+            math.cos(yaw / 2),
+            0.0,
+            0.0,
+            math.sin(yaw / 2),
+        ]
         self.data.qvel[:] = 0.0
         self.data.act[:] = 0.0
         self.data.ctrl[:] = 0.0
@@ -99,7 +107,17 @@ class Physics(dm_mujoco.Physics):
         geom_id = np.zeros(C.SCAN_RAYS, dtype=np.int32)
         distance = np.zeros(C.SCAN_RAYS, dtype=np.float64)
         mujoco.mj_multiRay(
-            self.model.ptr, self.data.ptr, origin, directions.reshape(-1), None, True,
-            ids["body"], geom_id, distance, None, C.SCAN_RAYS, C.SCAN_RANGE,
+            self.model.ptr,
+            self.data.ptr,
+            origin,
+            directions.reshape(-1),
+            None,
+            True,
+            ids["body"],
+            geom_id,
+            distance,
+            None,
+            C.SCAN_RAYS,
+            C.SCAN_RANGE,
         )
         return scanner.scan_from_hits(distance, geom_id, self._colours)

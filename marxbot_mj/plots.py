@@ -120,8 +120,14 @@ def draw_station(
         x0, x1, y0, y1 = ((v - o) * scale for v, o in zip(part.box, (ox, ox, oy, oy), strict=True))
         ax.add_patch(
             Rectangle(
-                (x0, y0), x1 - x0, y1 - y0, facecolor=part.rgb, edgecolor="black",
-                linewidth=0.6, alpha=alpha, zorder=zorder,
+                (x0, y0),
+                x1 - x0,
+                y1 - y0,
+                facecolor=part.rgb,
+                edgecolor="black",
+                linewidth=0.6,
+                alpha=alpha,
+                zorder=zorder,
             )
         )
 
@@ -141,14 +147,26 @@ def draw_robot(
     face = colour if filled else "none"
     ax.add_patch(
         Circle(
-            (x, y), C.ROBOT_RADIUS, facecolor=face, edgecolor=colour, linewidth=1.0,
-            alpha=0.35 * alpha if filled else alpha, zorder=zorder,
+            (x, y),
+            C.ROBOT_RADIUS,
+            facecolor=face,
+            edgecolor=colour,
+            linewidth=1.0,
+            alpha=0.35 * alpha if filled else alpha,
+            zorder=zorder,
         )
     )
     if filled:  # an outline on top of the translucent fill, so the rim stays crisp
         ax.add_patch(
-            Circle((x, y), C.ROBOT_RADIUS, facecolor="none", edgecolor=colour, linewidth=1.0,
-                   alpha=alpha, zorder=zorder)
+            Circle(
+                (x, y),
+                C.ROBOT_RADIUS,
+                facecolor="none",
+                edgecolor=colour,
+                linewidth=1.0,
+                alpha=alpha,
+                zorder=zorder,
+            )
         )
     tip = (x + C.ROBOT_RADIUS * math.cos(yaw), y + C.ROBOT_RADIUS * math.sin(yaw))
     ax.plot([x, tip[0]], [y, tip[1]], color=colour, linewidth=1.4, alpha=alpha, zorder=zorder)
@@ -165,18 +183,38 @@ def draw_goal(
     """The goal pose: a star at the position and an arrow of `length` along the goal heading."""
     x, y, yaw = (float(v) for v in goal[:3])
     ax.annotate(
-        "", xy=(x + length * math.cos(yaw), y + length * math.sin(yaw)), xytext=(x, y),
-        arrowprops={"arrowstyle": "->", "color": "black", "linewidth": 1.2}, zorder=zorder,
+        "",
+        xy=(x + length * math.cos(yaw), y + length * math.sin(yaw)),
+        xytext=(x, y),
+        arrowprops={"arrowstyle": "->", "color": "black", "linewidth": 1.2},
+        zorder=zorder,
     )
-    ax.plot([x], [y], marker="*", markersize=11, color="gold", markeredgecolor="black",
-            linestyle="none", label=label, zorder=zorder)
+    ax.plot(
+        [x],
+        [y],
+        marker="*",
+        markersize=11,
+        color="gold",
+        markeredgecolor="black",
+        linestyle="none",
+        label=label,
+        zorder=zorder,
+    )
 
 
 def draw_range(ax: Axes, xy: Sequence[float], *, colour: Any = "grey") -> None:
     """The scanner's 1.5 m range as a dashed circle around a position."""
     ax.add_patch(
-        Circle((float(xy[0]), float(xy[1])), C.SCAN_RANGE, facecolor="none", edgecolor=colour,
-               linestyle="--", linewidth=0.7, alpha=0.45, zorder=1)
+        Circle(
+            (float(xy[0]), float(xy[1])),
+            C.SCAN_RANGE,
+            facecolor="none",
+            edgecolor=colour,
+            linestyle="--",
+            linewidth=0.7,
+            alpha=0.45,
+            zorder=1,
+        )
     )
 
 
@@ -300,17 +338,34 @@ def _plot_initial(ax: Axes, ds: Dataset) -> None:
     u, v = arrow * np.cos(initial[:, 2]), arrow * np.sin(initial[:, 2])
     if reached.any():
         quiver = ax.quiver(
-            initial[reached, 0], initial[reached, 1], u[reached], v[reached], seconds[reached],
-            cmap="viridis", angles="xy", scale_units="xy", scale=1, width=0.004, zorder=4,
+            initial[reached, 0],
+            initial[reached, 1],
+            u[reached],
+            v[reached],
+            seconds[reached],
+            cmap="viridis",
+            angles="xy",
+            scale_units="xy",
+            scale=1,
+            width=0.004,
+            zorder=4,
         )
         ax.figure.colorbar(quiver, ax=ax, label="time to reach the goal (s)", shrink=0.8)
     if (~reached).any():
-        ax.plot(initial[~reached, 0], initial[~reached, 1], "x", color="red", markersize=7,
-                label="never reached (20 s)", zorder=5)
+        ax.plot(
+            initial[~reached, 0],
+            initial[~reached, 1],
+            "x",
+            color="red",
+            markersize=7,
+            label="never reached (20 s)",
+            zorder=5,
+        )
     for goal in np.unique(ds.runs["goal_pose"], axis=0):
         draw_goal(ax, goal, label=None)
-    ax.plot([], [], marker="*", color="gold", markeredgecolor="black", linestyle="none",
-            label="goal")
+    ax.plot(
+        [], [], marker="*", color="gold", markeredgecolor="black", linestyle="none", label="goal"
+    )
     _xy_axes(ax, f"Initial poses (arrow: heading; {_reached_text(ds)})")
     _fit_limits(ax, initial[:, :2])
     ax.legend(loc="upper right", fontsize=8)
@@ -335,22 +390,47 @@ def _plot_finals(ax: Axes, sets: Sequence[PolicySet]) -> None:
     offsets_mm = [_final_offsets(ds) * 1000 for _, ds, _ in sets]
     half = _zoom_half_width(np.concatenate(offsets_mm))
     draw_station(ax, _station(first), alpha=0.8, origin=goal[:2], scale=1000)
-    ax.add_patch(Circle((0, 0), C.GOAL_POSITION_TOLERANCE * 1000, facecolor="none",
-                        edgecolor="black", linestyle=":", linewidth=1.0, zorder=5,
-                        label="1 mm tolerance"))
+    ax.add_patch(
+        Circle(
+            (0, 0),
+            C.GOAL_POSITION_TOLERANCE * 1000,
+            facecolor="none",
+            edgecolor="black",
+            linestyle=":",
+            linewidth=1.0,
+            zorder=5,
+            label="1 mm tolerance",
+        )
+    )
     draw_goal(ax, (0.0, 0.0, goal[2]), length=0.3 * half, zorder=5)
     for (label, ds, colour), offset in zip(sets, offsets_mm, strict=True):
         median = np.median(np.hypot(offset[:, 0], offset[:, 1]))
         inside = np.abs(offset).max(axis=1) <= half
-        ax.plot(offset[inside, 0], offset[inside, 1], "o", color=colour, alpha=0.6,
-                markersize=4, linestyle="none", zorder=7,
-                label=f"{label}: median {median:.3g} mm from the goal ({ds.num_runs} runs)")
+        ax.plot(
+            offset[inside, 0],
+            offset[inside, 1],
+            "o",
+            color=colour,
+            alpha=0.6,
+            markersize=4,
+            linestyle="none",
+            zorder=7,
+            label=f"{label}: median {median:.3g} mm from the goal ({ds.num_runs} runs)",
+        )
         if (~inside).any():
             far = offset[~inside]  # pulled in along its own direction, onto the edge
             edge = far * (0.97 * half / np.abs(far).max(axis=1, keepdims=True))
-            ax.plot(edge[:, 0], edge[:, 1], "^", markerfacecolor="none", color=colour,
-                    markersize=7, linestyle="none", zorder=7,
-                    label=f"{label}: {int((~inside).sum())} farther, drawn on the edge")
+            ax.plot(
+                edge[:, 0],
+                edge[:, 1],
+                "^",
+                markerfacecolor="none",
+                color=colour,
+                markersize=7,
+                linestyle="none",
+                zorder=7,
+                label=f"{label}: {int((~inside).sum())} farther, drawn on the edge",
+            )
     ax.set_xlim(-half, half)
     ax.set_ylim(-half, half)
     ax.set_aspect("equal", adjustable="box")
@@ -387,8 +467,9 @@ def _plot_heatmap(
     ax: Axes, ds: Dataset, edges: tuple[np.ndarray, np.ndarray], norm: LogNorm, title: str
 ) -> Any:
     counts = _heatmap_counts(ds, edges)
-    image = ax.pcolormesh(edges[0], edges[1], np.ma.masked_equal(counts, 0).T, cmap="magma_r",
-                          norm=norm, zorder=1)
+    image = ax.pcolormesh(
+        edges[0], edges[1], np.ma.masked_equal(counts, 0).T, cmap="magma_r", norm=norm, zorder=1
+    )
     draw_station(ax, _station(ds), alpha=0.9)
     draw_goal(ax, ds.runs["goal_pose"][0], label=None)
     _xy_axes(ax, title)
@@ -409,9 +490,15 @@ def _plot_time_to_goal(ax: Axes, sets: Sequence[PolicySet]) -> None:
     for label, ds, colour in sets:
         seconds = ds.runs["steps_to_goal"][ds.runs["reached"]] * C.CONTROL_TIMESTEP
         median = f", median {np.median(seconds):.1f} s" if len(seconds) else ""
-        ax.hist(seconds, bins=edges, color=colour, alpha=0.55 if len(sets) > 1 else 0.85,
-                edgecolor=colour, histtype="stepfilled",
-                label=f"{label}: {_reached_text(ds)}{median}")
+        ax.hist(
+            seconds,
+            bins=edges,
+            color=colour,
+            alpha=0.55 if len(sets) > 1 else 0.85,
+            edgecolor=colour,
+            histtype="stepfilled",
+            label=f"{label}: {_reached_text(ds)}{median}",
+        )
     ax.set_xlabel("time to first reach the goal (s)  [1 mm, 0.5°]")
     ax.set_ylabel("runs per 0.5 s bin")
     ax.grid(True, linewidth=0.3, alpha=0.5)
@@ -421,10 +508,12 @@ def _plot_time_to_goal(ax: Axes, sets: Sequence[PolicySet]) -> None:
 def _band(ax: Axes, bands: np.ndarray, colour: Any, label: str) -> None:
     """Median line, interquartile and interdecile fills over time (s)."""
     t = np.arange(bands.shape[1]) * C.CONTROL_TIMESTEP
-    ax.fill_between(t, bands[0], bands[4], color=colour, alpha=0.15, linewidth=0,
-                    label=f"{label}: 10–90 %")
-    ax.fill_between(t, bands[1], bands[3], color=colour, alpha=0.35, linewidth=0,
-                    label=f"{label}: 25–75 %")
+    ax.fill_between(
+        t, bands[0], bands[4], color=colour, alpha=0.15, linewidth=0, label=f"{label}: 10–90 %"
+    )
+    ax.fill_between(
+        t, bands[1], bands[3], color=colour, alpha=0.35, linewidth=0, label=f"{label}: 25–75 %"
+    )
     ax.plot(t, bands[2], color=colour, linewidth=1.6, label=f"{label}: median")
 
 
@@ -449,8 +538,9 @@ def _plot_errors(figure: Figure, sets: Sequence[PolicySet]) -> None:
             ax.set_ylabel(ylabel + (" — log" if row else ""))
             ax.grid(True, linewidth=0.3, alpha=0.5)
         axes[1, column].set_yscale("log")
-        axes[1, column].axhline(tolerance, color="black", linestyle=":", linewidth=1.0,
-                                label="goal tolerance")
+        axes[1, column].axhline(
+            tolerance, color="black", linestyle=":", linewidth=1.0, label="goal tolerance"
+        )
         axes[1, column].set_xlabel("time (s)")
     axes[0, 0].legend(loc="upper right", fontsize=7)
     axes[1, 1].legend(loc="lower left", fontsize=7)
@@ -468,8 +558,13 @@ def _plot_positions_over_time(figure: Figure, ds: Dataset) -> None:
     axes = figure.subplots(2, 1, sharex=True)
     for ax, column, name in zip(axes, (0, 1), ("x", "y"), strict=True):
         _band(ax, error_bands([p[:, column] for p in poses]), "tab:blue", name)
-        ax.axhline(ds.runs["goal_pose"][0, column], color="black", linestyle=":", linewidth=1.0,
-                   label=f"goal {name}")
+        ax.axhline(
+            ds.runs["goal_pose"][0, column],
+            color="black",
+            linestyle=":",
+            linewidth=1.0,
+            label=f"goal {name}",
+        )
         ax.set_ylabel(f"{name} (m)")
         ax.grid(True, linewidth=0.3, alpha=0.5)
         ax.legend(loc="upper right", fontsize=7)
@@ -492,8 +587,14 @@ def _plot_trajectories(ax: Axes, ds: Dataset, runs: Sequence[int], *, ranges: bo
         points.append(path[:, :2])
         if ranges:
             draw_range(ax, path[0], colour=colour)
-        ax.plot(path[:, 0], path[:, 1], color=colour, linewidth=1.3, zorder=3,
-                label=f"run {i}" if len(runs) <= 10 else None)
+        ax.plot(
+            path[:, 0],
+            path[:, 1],
+            color=colour,
+            linewidth=1.3,
+            zorder=3,
+            label=f"run {i}" if len(runs) <= 10 else None,
+        )
         draw_robot(ax, path[0], colour=colour)
         draw_robot(ax, ds.runs["final_pose"][i], colour=colour, filled=True)
     draw_goal(ax, ds.runs["goal_pose"][runs[0]], label=None)
@@ -527,8 +628,9 @@ def _figure_heatmap(ds: Dataset, out: Path) -> Path:
     edges = _heatmap_edges([ds])
     title = f"Positions heat map: all {ds.num_steps} control steps of {_describe(ds)}"
     image = _plot_heatmap(ax, ds, edges, _heatmap_norm([ds], edges), title)
-    figure.colorbar(image, ax=ax, label=f"control steps per {HEATMAP_CELL * 100:.0f} cm cell",
-                    shrink=0.8)
+    figure.colorbar(
+        image, ax=ax, label=f"control steps per {HEATMAP_CELL * 100:.0f} cm cell", shrink=0.8
+    )
     return _save(figure, out / "position_heatmap.png")
 
 
@@ -557,8 +659,11 @@ def _figure_demo(ds: Dataset, out: Path) -> Path:
     figure = _new_figure(9, _xy_figure_height(xy, 8, 0.2))
     ax = figure.subplots()
     _plot_trajectories(ax, ds, list(range(ds.num_runs)), ranges=False)
-    _xy_axes(ax, f"Trajectories from the {_initial_poses(ds)} starts ({_describe(ds)}; "
-                 f"{_reached_text(ds)})\nrobot outline: start, filled: end; tick: heading")
+    _xy_axes(
+        ax,
+        f"Trajectories from the {_initial_poses(ds)} starts ({_describe(ds)}; "
+        f"{_reached_text(ds)})\nrobot outline: start, filled: end; tick: heading",
+    )
     return _save(figure, out / "demo_trajectories.png")
 
 
@@ -633,8 +738,9 @@ def _figure_compare_time(sets: Sequence[PolicySet], out: Path) -> Path:
     figure = _new_figure(8, 5)
     ax = figure.subplots()
     _plot_time_to_goal(ax, sets)
-    ax.set_title(f"Time to reach the goal ({_describe(sets[0][1])}; misses not counted)",
-                 fontsize=10)
+    ax.set_title(
+        f"Time to reach the goal ({_describe(sets[0][1])}; misses not counted)", fontsize=10
+    )
     return _save(figure, out / "compare_time_to_goal.png")
 
 
@@ -646,8 +752,12 @@ def _figure_compare_heatmaps(sets: Sequence[PolicySet], out: Path) -> Path:
     norm = _heatmap_norm(datasets, edges)  # one colour scale, so the panels compare
     for ax, (label, ds, _) in zip(axes, sets, strict=True):
         image = _plot_heatmap(ax, ds, edges, norm, f"{label}: {ds.num_steps} control steps")
-    figure.colorbar(image, ax=list(axes), label=f"control steps per {HEATMAP_CELL * 100:.0f} cm "
-                    "cell", shrink=0.8)
+    figure.colorbar(
+        image,
+        ax=list(axes),
+        label=f"control steps per {HEATMAP_CELL * 100:.0f} cm cell",
+        shrink=0.8,
+    )
     figure.suptitle(f"Positions heat maps ({_describe(datasets[0])})", fontsize=11)
     return _save(figure, out / "compare_heatmaps.png")
 

@@ -132,8 +132,11 @@ def log_world(rec: rr.RecordingStream, station: str) -> None:
         rec.log(
             f"world/station/{part.name}",
             rr.Boxes3D(
-                mins=[[x0, y0, 0.0]], sizes=[[x1 - x0, y1 - y0, C.STATION_HEIGHT]],
-                colors=[_rgb255(part.rgb)], fill_mode="solid", labels=[part.label],
+                mins=[[x0, y0, 0.0]],
+                sizes=[[x1 - x0, y1 - y0, C.STATION_HEIGHT]],
+                colors=[_rgb255(part.rgb)],
+                fill_mode="solid",
+                labels=[part.label],
                 show_labels=False,
             ),
             static=True,
@@ -146,22 +149,30 @@ def _log_robot_shape(rec: rr.RecordingStream, path: str, *, solid: bool) -> None
         rec.log(
             f"{path}/body",
             rr.Cylinders3D(
-                lengths=[0.12], radii=[C.ROBOT_RADIUS], centers=[[0.0, 0.0, 0.06]],
-                colors=[_COLOURS["robot"]], fill_mode="solid",
+                lengths=[0.12],
+                radii=[C.ROBOT_RADIUS],
+                centers=[[0.0, 0.0, 0.06]],
+                colors=[_COLOURS["robot"]],
+                fill_mode="solid",
             ),
             static=True,
         )
     else:  # an outline only: a ghost that does not hide the run it is compared with
         rec.log(
             f"{path}/body",
-            rr.LineStrips3D([_circle(C.ROBOT_RADIUS, 0.01)], colors=[_COLOURS["compare"]],
-                            radii=[_LINE_RADIUS]),
+            rr.LineStrips3D(
+                [_circle(C.ROBOT_RADIUS, 0.01)], colors=[_COLOURS["compare"]], radii=[_LINE_RADIUS]
+            ),
             static=True,
         )
     rec.log(
         f"{path}/heading",
-        rr.Arrows3D(origins=[[0.0, 0.0, 0.125]], vectors=[[1.3 * C.ROBOT_RADIUS, 0.0, 0.0]],
-                    colors=[(20, 20, 20) if solid else _COLOURS["compare"]], radii=[0.008]),
+        rr.Arrows3D(
+            origins=[[0.0, 0.0, 0.125]],
+            vectors=[[1.3 * C.ROBOT_RADIUS, 0.0, 0.0]],
+            colors=[(20, 20, 20) if solid else _COLOURS["compare"]],
+            radii=[0.008],
+        ),
         static=True,
     )
 
@@ -171,20 +182,30 @@ def log_goal(rec: rr.RecordingStream, name: str, goal: np.ndarray) -> None:
     path = f"world/{name}/goal"
     rec.log(
         path,
-        rr.Transform3D(translation=[goal[0], goal[1], 0.0],
-                       quaternion=_yaw_quaternions(np.array([goal[2]]))[0]),
+        rr.Transform3D(
+            translation=[goal[0], goal[1], 0.0], quaternion=_yaw_quaternions(np.array([goal[2]]))[0]
+        ),
         static=True,
     )
     rec.log(
         f"{path}/outline",
-        rr.LineStrips3D([_circle(C.ROBOT_RADIUS, 0.002)], colors=[_COLOURS["goal"]],
-                        radii=[_LINE_RADIUS], labels=["goal"], show_labels=False),
+        rr.LineStrips3D(
+            [_circle(C.ROBOT_RADIUS, 0.002)],
+            colors=[_COLOURS["goal"]],
+            radii=[_LINE_RADIUS],
+            labels=["goal"],
+            show_labels=False,
+        ),
         static=True,
     )
     rec.log(
         f"{path}/heading",
-        rr.Arrows3D(origins=[[0.0, 0.0, 0.002]], vectors=[[1.3 * C.ROBOT_RADIUS, 0.0, 0.0]],
-                    colors=[_COLOURS["goal"]], radii=[0.006]),
+        rr.Arrows3D(
+            origins=[[0.0, 0.0, 0.002]],
+            vectors=[[1.3 * C.ROBOT_RADIUS, 0.0, 0.0]],
+            colors=[_COLOURS["goal"]],
+            radii=[0.006],
+        ),
         static=True,
     )
 
@@ -202,23 +223,23 @@ def log_robot(rec: rr.RecordingStream, path: str, pose: np.ndarray, *, solid: bo
     )
 
 
-def log_scan(
-    rec: rr.RecordingStream, path: str, distance: np.ndarray, colour: np.ndarray
-) -> None:
+def log_scan(rec: rr.RecordingStream, path: str, distance: np.ndarray, colour: np.ndarray) -> None:
     """Per step, the scan's hits in the robot frame, in the colour each ray saw: points at the
     hits and thin rays from the scanner to them (the rays stay visible from above where the
     tall station hides points on its faces); misses are left out. Also the 1.5 m range as a
     faint circle (static)."""
     rec.log(
         f"{path}/range",
-        rr.LineStrips3D([_circle(C.SCAN_RANGE, C.SCANNER_HEIGHT, 128)],
-                        colors=[_COLOURS["range"]], radii=[-0.5]),
+        rr.LineStrips3D(
+            [_circle(C.SCAN_RANGE, C.SCANNER_HEIGHT, 128)], colors=[_COLOURS["range"]], radii=[-0.5]
+        ),
         static=True,
     )
     positions, colours, counts = scan_points(distance, colour)
     times = _times(len(distance))
     rec.send_columns(
-        f"{path}/scan/hits", indexes=times,
+        f"{path}/scan/hits",
+        indexes=times,
         columns=rr.Points3D.columns(
             positions=positions, colors=colours, radii=np.full(len(positions), _POINT_RADIUS)
         ).partition(counts),
@@ -226,7 +247,8 @@ def log_scan(
     origin = np.array([0.0, 0.0, C.SCANNER_HEIGHT])
     rays = [np.stack([origin, p]) for p in positions]
     rec.send_columns(
-        f"{path}/scan/rays", indexes=times,
+        f"{path}/scan/rays",
+        indexes=times,
         columns=rr.LineStrips3D.columns(
             strips=rays, colors=colours, radii=np.full(len(rays), -0.5)
         ).partition(counts),
@@ -253,7 +275,8 @@ def log_series(
     """One time series (T,) on `path`, styled once (static)."""
     rec.log(path, rr.SeriesLines(colors=[colour], names=[name], widths=[1.5]), static=True)
     rec.send_columns(
-        path, indexes=_times(len(values)),
+        path,
+        indexes=_times(len(values)),
         columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)),
     )
 
@@ -264,10 +287,20 @@ def log_commands(rec: rr.RecordingStream, name: str, run: Run) -> None:
     expert = np.asarray(run["expert_command_clamped"], np.float64)
     for column, side in enumerate(("left", "right")):
         base = f"plots/{name}/wheels/{side}"
-        log_series(rec, f"{base}/applied", applied[:, column], name=f"{side} applied",
-                   colour=_COLOURS[side])
-        log_series(rec, f"{base}/expert", expert[:, column], name=f"{side} expert",
-                   colour=_COLOURS[f"{side}_expert"])
+        log_series(
+            rec,
+            f"{base}/applied",
+            applied[:, column],
+            name=f"{side} applied",
+            colour=_COLOURS[side],
+        )
+        log_series(
+            rec,
+            f"{base}/expert",
+            expert[:, column],
+            name=f"{side} expert",
+            colour=_COLOURS[f"{side}_expert"],
+        )
 
 
 def log_errors(
@@ -275,8 +308,9 @@ def log_errors(
 ) -> None:
     """Position error (m) and heading error (rad) of one run over time."""
     for key, unit in (("position_error", "m"), ("heading_error", "rad")):
-        log_series(rec, f"plots/{name}/{key}/{label}", run[key], name=f"{label} ({unit})",
-                   colour=colour)
+        log_series(
+            rec, f"plots/{name}/{key}/{label}", run[key], name=f"{label} ({unit})", colour=colour
+        )
 
 
 def log_run(
@@ -301,14 +335,21 @@ def log_run(
         _check_run(compare, f"{name} (compare)")
         other = np.asarray(compare["robot_pose"], np.float64)
         log_robot(rec, f"world/{name}/compare_robot", other, solid=False)
-        log_trajectory(rec, f"world/{name}/trajectory/{compare_label}", other[:, :2],
-                       _COLOURS["compare"])
+        log_trajectory(
+            rec, f"world/{name}/trajectory/{compare_label}", other[:, :2], _COLOURS["compare"]
+        )
         log_errors(rec, name, compare, label=compare_label, colour=_COLOURS["compare"])
 
 
 _RUN_KEYS = (
-    "robot_pose", "goal_pose", "scan_distance", "scan_colour", "applied_command",
-    "expert_command_clamped", "position_error", "heading_error",
+    "robot_pose",
+    "goal_pose",
+    "scan_distance",
+    "scan_colour",
+    "applied_command",
+    "expert_command_clamped",
+    "position_error",
+    "heading_error",
 )
 
 
@@ -349,7 +390,9 @@ def _top_view(runs: Sequence[Run], compare: Sequence[Run] | None) -> rrb.Spatial
         eye_up=[0.0, 1.0, 0.0],
     )
     return rrb.Spatial3DView(
-        origin="/world", name="top view (x right, y up)", eye_controls=eye,
+        origin="/world",
+        name="top view (x right, y up)",
+        eye_controls=eye,
         line_grid=rrb.LineGrid3D(visible=True, spacing=0.5),
     )
 
@@ -364,8 +407,11 @@ def _plots(name: str) -> rrb.Vertical:
     ]
     return rrb.Vertical(
         *(
-            rrb.TimeSeriesView(origin=f"/plots/{name}/{key}", name=f"{name}: {title}",
-                               plot_legend=rrb.PlotLegend(corner="RightTop"))
+            rrb.TimeSeriesView(
+                origin=f"/plots/{name}/{key}",
+                name=f"{name}: {title}",
+                plot_legend=rrb.PlotLegend(corner="RightTop"),
+            )
             for key, title in views
         ),
         name=name,
@@ -426,8 +472,14 @@ def record_runs(
     rec.save(path, default_blueprint=blueprint(names, runs, compare))
     log_world(rec, station)
     for i, (name, run) in enumerate(zip(names, runs, strict=True)):
-        log_run(rec, name, run, compare=None if compare is None else compare[i],
-                policy_label=policy_label, compare_label=compare_label)
+        log_run(
+            rec,
+            name,
+            run,
+            compare=None if compare is None else compare[i],
+            policy_label=policy_label,
+            compare_label=compare_label,
+        )
     rec.flush()
     rec.disconnect()  # closes the file and writes its footer
     return path
@@ -485,10 +537,13 @@ def record_dataset(
 
     def record(path: Path, indices: list[int]) -> Path:
         return record_runs(
-            path, [ds.run(i) for i in indices], station=station,
+            path,
+            [ds.run(i) for i in indices],
+            station=station,
             labels=[f"run_{i:03d}" for i in indices],
             compare=None if other is None else [other.run(i) for i in indices],
-            policy_label=labels[0], compare_label=labels[1],
+            policy_label=labels[0],
+            compare_label=labels[1],
         )
 
     if runs is None and kind.startswith("demo"):

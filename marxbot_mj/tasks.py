@@ -16,8 +16,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from dm_control.suite import base
 from dm_control.rl import control
+from dm_control.suite import base
 from dm_env import specs
 
 from marxbot_mj import constants as C
@@ -66,7 +66,12 @@ def goal_observation(goal_pose: np.ndarray) -> np.ndarray:
     """(..., 4) float32 (x, y, cos yaw, sin yaw): no wrap-around jump, unlike the raw yaw."""
     goal_pose = np.asarray(goal_pose)
     return np.stack(
-        [goal_pose[..., 0], goal_pose[..., 1], np.cos(goal_pose[..., 2]), np.sin(goal_pose[..., 2])],
+        [
+            goal_pose[..., 0],
+            goal_pose[..., 1],
+            np.cos(goal_pose[..., 2]),
+            np.sin(goal_pose[..., 2]),
+        ],
         axis=-1,
     ).astype(np.float32)
 
@@ -130,7 +135,9 @@ class DockingTask(base.Task):
     def before_step(self, action, physics: Physics) -> None:
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (2,):
-            raise ValueError(f"action must have shape (2,) (left, right in m/s), got {action.shape}")
+            raise ValueError(
+                f"action must have shape (2,) (left, right in m/s), got {action.shape}"
+            )
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action must be finite, got {action}")
         action = np.clip(action, -C.MAX_WHEEL_SPEED, C.MAX_WHEEL_SPEED)

@@ -179,14 +179,17 @@ def sample_disc_poses(
         bearing = rng.uniform(0.0, 2.0 * np.pi, size=m)
         heading = rng.uniform(0.0, 2.0 * np.pi, size=m)
         cand = np.stack(
-            [c[0] + rad * np.cos(bearing), c[1] + rad * np.sin(bearing), heading], axis=-1)
+            [c[0] + rad * np.cos(bearing), c[1] + rad * np.sin(bearing), heading], axis=-1
+        )
         keep = station_distance(cand[:, :2]) >= ROBOT_RADIUS + CLEARANCE
         out = np.concatenate([out, cand[keep]])
     return out[:n]
 
 
 def hysteresis_sweep(
-    n: int = 20000, seed: int = 1, radius: float = 0.15,
+    n: int = 20000,
+    seed: int = 1,
+    radius: float = 0.15,
     values: tuple[float, ...] = (0.0, 0.001, 0.005, 0.01, 0.02, 0.05, 0.1),
 ) -> dict[float, tuple[int, int]]:
     """Print and return {hysteresis: (misses in 200 steps, runs with > 4 gear switches)}.
@@ -202,8 +205,10 @@ def hysteresis_sweep(
         k = res["reached_step"]
         switches = (np.diff(res["reverse"].astype(int), axis=1) != 0).sum(axis=1)
         out[h] = (int((k < 0).sum()), int((switches > 4).sum()))
-        print(f"hysteresis {h:6.3f} m: {out[h][0]:5d} misses, {out[h][1]:5d} runs with > 4 gear "
-              f"switches, median {np.median(k[k >= 0]):.0f} steps, max {k.max()}")
+        print(
+            f"hysteresis {h:6.3f} m: {out[h][0]:5d} misses, {out[h][1]:5d} runs with > 4 gear "
+            f"switches, median {np.median(k[k >= 0]):.0f} steps, max {k.max()}"
+        )
     return out
 
 
@@ -217,8 +222,9 @@ class _ClampFirstExpert(Expert):
 
     def __call__(self, robot_pose, goal_pose, active=None):  # type: ignore[no-untyped-def]
         super().__call__(robot_pose, goal_pose, active)  # updates the gear
-        v, omega = unicycle_command(robot_pose, goal_pose, self.config, self.reverse,
-                                    _clamp_before_division=True)
+        v, omega = unicycle_command(
+            robot_pose, goal_pose, self.config, self.reverse, _clamp_before_division=True
+        )
         return wheel_speeds(v, omega, self.config)
 
 
@@ -258,8 +264,10 @@ def reference_statistics(
     rng = np.random.default_rng(seed)
     starts = sample_task1_initial_poses(rng, n)
     ours = ExpertConfig() if hysteresis is None else ExpertConfig(hysteresis=hysteresis)
-    print(f"{n} Task 1 starts, seed {seed}, {steps} steps of 0.1 s, exact unicycle, "
-          f"tolerance 1 mm / 0.5 deg; ours: hysteresis {ours.hysteresis} m")
+    print(
+        f"{n} Task 1 starts, seed {seed}, {steps} steps of 0.1 s, exact unicycle, "
+        f"tolerance 1 mm / 0.5 deg; ours: hysteresis {ours.hysteresis} m"
+    )
     out = {}
 
     def run(name: str, expert: Expert, n_steps: int = steps, **kw: object) -> None:
@@ -274,10 +282,16 @@ def reference_statistics(
     run("original v order: min(v_max, k3 r)/(..)", _ClampFirstExpert(ours))
     # The original's wheels were v -/+ omega*L: the same as a controller that believes the axle
     # is 2L driving a robot whose axle is L.
-    run("original turn rate 2*omega (L for L/2)",
-        Expert(dataclasses.replace(ours, axle=2 * ours.axle)), axle=ours.axle)
-    run("per-wheel clip instead of scaling", Expert(ours),
-        motor=_per_wheel_clip(ours.max_wheel_speed))
+    run(
+        "original turn rate 2*omega (L for L/2)",
+        Expert(dataclasses.replace(ours, axle=2 * ours.axle)),
+        axle=ours.axle,
+    )
+    run(
+        "per-wheel clip instead of scaling",
+        Expert(ours),
+        motor=_per_wheel_clip(ours.max_wheel_speed),
+    )
     run("beta = 0.4 taken in metres", Expert(dataclasses.replace(ours, beta=0.4)))
     run("no reverse gear", Expert(dataclasses.replace(ours, reverse_gear=False)))
     return out

@@ -54,12 +54,20 @@ def test_metrics_file_has_both_rows(evaluated):
     on_disk = json.loads((out / "metrics.json").read_text())
     for who in ("learned", "expert"):
         row = on_disk[who]
-        for key in ("success_strict", "success_docking", "final_position_error_m",
-                    "time_to_goal_s", "station_contact_fraction", "path_length_vs_reference",
-                    "command_vs_expert_along_own_trajectory"):
+        for key in (
+            "success_strict",
+            "success_docking",
+            "final_position_error_m",
+            "time_to_goal_s",
+            "station_contact_fraction",
+            "path_length_vs_reference",
+            "command_vs_expert_along_own_trajectory",
+        ):
             assert key in row, (who, key)
     assert on_disk["expert"]["success_strict"] >= 5 / 6
-    assert on_disk["expert"]["command_vs_expert_along_own_trajectory"]["r2_linear"] == pytest.approx(1.0)
+    assert on_disk["expert"]["command_vs_expert_along_own_trajectory"][
+        "r2_linear"
+    ] == pytest.approx(1.0)
     assert on_disk["expert"]["path_length_vs_reference"]["median"] == pytest.approx(1.0)
     assert metrics["figures"] and all(p.endswith(".png") for p in metrics["figures"])
     assert metrics["recordings"] and all(p.endswith(".rrd") for p in metrics["recordings"])
@@ -91,7 +99,9 @@ def test_unknown_preset_names_the_choices():
 
 
 def test_quickstart_pipeline_at_tiny_size(tmp_path):
-    preset = replace(PRESETS["quickstart"], data_runs=10, eval_runs=3, max_epochs=2, patience=2, demos=False)
+    preset = replace(
+        PRESETS["quickstart"], data_runs=10, eval_runs=3, max_epochs=2, patience=2, demos=False
+    )
     report = run_experiment(preset, tmp_path / "exp", data_root=tmp_path / "data")
     text = report.read_text()
     assert "| baseline |" in text and "0.538" in text  # our row beside the paper's

@@ -45,8 +45,10 @@ pose = st.tuples(coord, coord, yaw)
 def _grid(radii: np.ndarray, n_bearing: int, n_heading: int) -> np.ndarray:
     """(len(radii) * n_bearing * n_heading, 3) poses on a polar grid around the Task 1 goal."""
     r, b, h = np.meshgrid(
-        radii, np.arange(n_bearing) * 2 * np.pi / n_bearing,
-        np.arange(n_heading) * 2 * np.pi / n_heading, indexing="ij",
+        radii,
+        np.arange(n_bearing) * 2 * np.pi / n_bearing,
+        np.arange(n_heading) * 2 * np.pi / n_heading,
+        indexing="ij",
     )
     r, b, h = r.ravel(), b.ravel(), h.ravel()
     return np.stack([TASK1_GOAL[0] + r * np.cos(b), TASK1_GOAL[1] + r * np.sin(b), h], axis=-1)
@@ -75,8 +77,10 @@ def test_random_task1_starts_converge():
     res = simulate(starts, TASK1_GOAL, Expert(), steps=200)
     k = res["reached_step"]
     frac = float((k >= 0).mean())
-    print(f"1000 random Task 1 starts: {100 * frac:.2f} % reach the goal within 200 steps, "
-          f"median {np.median(k[k >= 0])}")
+    print(
+        f"1000 random Task 1 starts: {100 * frac:.2f} % reach the goal within 200 steps, "
+        f"median {np.median(k[k >= 0])}"
+    )
     assert frac >= 0.995
     # Once reached, the expert holds the goal: the final pose is still within tolerance.
     final = res["poses"][k >= 0, -1]
@@ -90,7 +94,8 @@ def test_arbitrary_goals_converge_without_reverse_gear():
     bear = rng.uniform(0, 2 * np.pi, n)
     goals = np.stack([rad * np.cos(bear), rad * np.sin(bear), rng.uniform(-np.pi, np.pi, n)], -1)
     starts = goals + np.concatenate(
-        [rng.uniform(-1.5, 1.5, (n, 2)), rng.uniform(-np.pi, np.pi, (n, 1))], axis=1)
+        [rng.uniform(-1.5, 1.5, (n, 2)), rng.uniform(-np.pi, np.pi, (n, 1))], axis=1
+    )
     res = simulate(starts, goals, Expert(ExpertConfig(reverse_gear=False)), steps=300)
     assert (res["reached_step"] >= 0).all()
     assert not res["reverse"].any()
@@ -125,8 +130,7 @@ def test_sign_conventions_by_simulation():
     r1, t1, d1 = polar_state(arc_step(robot, wheels, CFG.axle, dt), goal)
     np.testing.assert_allclose(((r1 - r0) / dt)[keep], (-v * np.cos(d0))[keep], atol=1e-4)
     np.testing.assert_allclose(((t1 - t0) / dt)[keep], (v * np.sin(d0) / r0)[keep], atol=1e-4)
-    np.testing.assert_allclose(
-        ((d1 - d0) / dt)[keep], (w + v * np.sin(d0) / r0)[keep], atol=1e-4)
+    np.testing.assert_allclose(((d1 - d0) / dt)[keep], (w + v * np.sin(d0) / r0)[keep], atol=1e-4)
 
 
 def test_reverse_gear_backs_out_of_the_strip():
@@ -158,10 +162,19 @@ def test_hysteresis_removes_near_goal_chatter(start):
 def test_gear_rule():
     cfg = ExpertConfig(hysteresis=0.05)
     hi = cfg.strip_x[1]
-    path = np.array([[0.2, 0.0, 0.0], [hi + 0.03, 0.0, 0.0], [hi + 0.06, 0.0, 0.0],
-                     [hi + 0.03, 0.0, 0.0], [hi - 0.01, 0.0, 0.0]])
-    for h, expected in [(0.05, [True, True, False, False, True]),
-                        (0.0, [True, False, False, False, True])]:
+    path = np.array(
+        [
+            [0.2, 0.0, 0.0],
+            [hi + 0.03, 0.0, 0.0],
+            [hi + 0.06, 0.0, 0.0],
+            [hi + 0.03, 0.0, 0.0],
+            [hi - 0.01, 0.0, 0.0],
+        ]
+    )
+    for h, expected in [
+        (0.05, [True, True, False, False, True]),
+        (0.0, [True, False, False, False, True]),
+    ]:
         ex = Expert(dataclasses.replace(cfg, hysteresis=h))
         ex.reset(1)
         gears = []
@@ -218,8 +231,10 @@ def test_law_matches_reference_equations(robot, goal):
     r, th, de = (float(a[0]) for a in polar_state(robot, goal))
     assume(r > 1e-6)
     c = CFG
-    kappa = -(c.k2 * (de - math.atan(-c.k1 * th)) + (1 + c.k1 / (1 + (c.k1 * th) ** 2))
-              * math.sin(de)) / r
+    kappa = (
+        -(c.k2 * (de - math.atan(-c.k1 * th)) + (1 + c.k1 / (1 + (c.k1 * th) ** 2)) * math.sin(de))
+        / r
+    )
     v_exp = min(c.v_max / (1 + c.beta * abs(kappa) ** c.lam), c.k3 * r)
     v, w = unicycle_command(robot, goal, c, np.array([False]))
     assert v[0] == pytest.approx(v_exp, rel=1e-9, abs=1e-15)
@@ -234,8 +249,9 @@ def test_law_matches_reference_equations(robot, goal):
 @HYP
 @given(
     goal=pose,
-    off=st.tuples(st.floats(-1e-3, 1e-3, allow_subnormal=True),
-                  st.floats(-1e-3, 1e-3, allow_subnormal=True)),
+    off=st.tuples(
+        st.floats(-1e-3, 1e-3, allow_subnormal=True), st.floats(-1e-3, 1e-3, allow_subnormal=True)
+    ),
     robot_yaw=yaw,
     rev=st.booleans(),
 )
@@ -384,10 +400,25 @@ def test_wrap_angle():
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("k1", 0.0), ("k2", -1.0), ("k3", float("nan")), ("lam", 1.0), ("beta", 0.0),
-     ("beta", float("inf")), ("v_max", -0.3), ("axle", 0.0), ("max_wheel_speed", 0.0),
-     ("reverse_gear", 1), ("strip_x", (0.4, 0.0)), ("strip_x", (0.0,)), ("strip_x", "ab"),
-     ("strip_half_width", 0.0), ("hysteresis", -0.01), ("k1", "1"), ("k2", True)],
+    [
+        ("k1", 0.0),
+        ("k2", -1.0),
+        ("k3", float("nan")),
+        ("lam", 1.0),
+        ("beta", 0.0),
+        ("beta", float("inf")),
+        ("v_max", -0.3),
+        ("axle", 0.0),
+        ("max_wheel_speed", 0.0),
+        ("reverse_gear", 1),
+        ("strip_x", (0.4, 0.0)),
+        ("strip_x", (0.0,)),
+        ("strip_x", "ab"),
+        ("strip_half_width", 0.0),
+        ("hysteresis", -0.01),
+        ("k1", "1"),
+        ("k2", True),
+    ],
 )
 def test_config_rejects_bad_values(field, value):
     with pytest.raises(ValueError, match=rf"ExpertConfig\.{field}"):

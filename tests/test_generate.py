@@ -114,7 +114,9 @@ def test_interrupted_generation_keeps_complete_runs_and_resumes(tmp_path, small,
     assert 5 <= ds.num_runs < RUNS and not ds.complete
     reference = Dataset.open(out)
     n = ds.num_runs
-    assert np.array_equal(ds.steps()["scan_distance"], reference.steps()["scan_distance"][: ds.num_steps])
+    assert np.array_equal(
+        ds.steps()["scan_distance"], reference.steps()["scan_distance"][: ds.num_steps]
+    )
     assert np.array_equal(ds.runs["initial_pose"], reference.runs["initial_pose"][:n])
 
     monkeypatch.setattr(gen.BatchRunner, "run", original)

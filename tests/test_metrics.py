@@ -54,7 +54,9 @@ def constructed(tmp_path):
     runs = [
         _straight_run(1.0, GOAL[0], 40),  # reaches the goal exactly at its last step
         _straight_run(1.0, GOAL[0] + 0.015, 40),  # stops 1.5 cm short
-        _straight_run(0.6, C.STATION_BOXES[2][1] + C.ROBOT_RADIUS, 30, contact_from=20),  # hits the wall
+        _straight_run(
+            0.6, C.STATION_BOXES[2][1] + C.ROBOT_RADIUS, 30, contact_from=20
+        ),  # hits the wall
     ]
     return _write(tmp_path / "runs", runs)
 

@@ -123,8 +123,13 @@ def write_synthetic(
         for key, (_, dtype, _) in STEP_KEYS.items():
             steps[key].append(np.asarray(columns[key], dtype=dtype))
         for key, value in (
-            ("seed", i), ("initial_pose", start), ("final_pose", pose[-1]), ("goal_pose", goal),
-            ("reached", hit), ("steps_to_goal", length - 1 if hit else -1), ("split", 0),
+            ("seed", i),
+            ("initial_pose", start),
+            ("final_pose", pose[-1]),
+            ("goal_pose", goal),
+            ("reached", hit),
+            ("steps_to_goal", length - 1 if hit else -1),
+            ("split", 0),
         ):
             runs[key].append(value)
     writer = DatasetWriter(path, {"config": {"station": "mono", "initial_poses": "uniform"}})
@@ -141,9 +146,7 @@ def write_synthetic(
 
 def test_hold_final_pads_every_run_with_its_last_value():
     held = hold_final([np.array([3.0, 2.0, 1.0]), np.array([5.0]), np.arange(5.0)])
-    np.testing.assert_array_equal(
-        held, [[3, 2, 1, 1, 1], [5, 5, 5, 5, 5], [0, 1, 2, 3, 4]]
-    )
+    np.testing.assert_array_equal(held, [[3, 2, 1, 1, 1], [5, 5, 5, 5, 5], [0, 1, 2, 3, 4]])
 
 
 def test_error_bands_have_no_survivor_bias():

@@ -100,8 +100,9 @@ def test_entity_names_are_safe_path_parts():
 def test_record_runs_logs_every_step_of_every_run(demo_dir, tmp_path):
     ds = Dataset.open(demo_dir)
     runs, compare = [ds.run(1), ds.run(3)], [ds.run(3), ds.run(1)]  # different lengths on purpose
-    path = record_runs(tmp_path / "two.rrd", runs, station="poly", labels=["a", "b"],
-                       compare=compare)
+    path = record_runs(
+        tmp_path / "two.rrd", runs, station="poly", labels=["a", "b"], compare=compare
+    )
     temporal, static = rows_per_entity(path)
     for name, run, other in (("a", runs[0], compare[0]), ("b", runs[1], compare[1])):
         steps, other_steps = len(run["robot_pose"]), len(other["robot_pose"])
@@ -129,8 +130,9 @@ def test_recorded_values_are_the_run_data(demo_dir, tmp_path):
     run = ds.run(2)
     path = record_runs(tmp_path / "one.rrd", [run], station="poly", labels=["r"])
     steps = len(run["robot_pose"])
-    translation = np.array([v[0] for v in column(path, "/world/r/robot",
-                                                 "Transform3D:translation")])
+    translation = np.array(
+        [v[0] for v in column(path, "/world/r/robot", "Transform3D:translation")]
+    )
     np.testing.assert_allclose(translation[:, :2], run["robot_pose"][:, :2])
     quaternion = np.array([v[0] for v in column(path, "/world/r/robot", "Transform3D:quaternion")])
     yaw = 2 * np.arctan2(quaternion[:, 2], quaternion[:, 3])
@@ -155,7 +157,9 @@ def test_station_boxes_carry_the_station_colours(tmp_path, demo_dir):
             if chunk.entity_path.startswith("/world/station/"):
                 packed = chunk.to_record_batch().column("Boxes3D:colors").to_pylist()[0][0]
                 found[chunk.entity_path.rsplit("/", 1)[1]] = (
-                    packed >> 24, (packed >> 16) & 255, (packed >> 8) & 255
+                    packed >> 24,
+                    (packed >> 16) & 255,
+                    (packed >> 8) & 255,
                 )
         expected = {p.name: tuple(round(255 * v) for v in p.rgb) for p in station_parts(station)}
         assert found == expected
@@ -181,10 +185,12 @@ def test_blueprint_opens_on_a_top_view_beside_the_plots(demo_dir, tmp_path):
 
 def test_rerun_verifies_the_file(demo_dir, tmp_path):
     ds = Dataset.open(demo_dir)
-    path = record_runs(tmp_path / "v.rrd", [ds.run(0)], station="poly", compare=[ds.run(0)],
-                       policy_label="learned")
-    result = subprocess.run([rerun_cli(), "rrd", "verify", str(path)], capture_output=True,
-                            text=True, timeout=60)
+    path = record_runs(
+        tmp_path / "v.rrd", [ds.run(0)], station="poly", compare=[ds.run(0)], policy_label="learned"
+    )
+    result = subprocess.run(
+        [rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0, result.stderr
     assert "verified without error" in result.stdout + result.stderr
 
@@ -199,8 +205,7 @@ def test_record_runs_rejects_inconsistent_input(demo_dir, tmp_path):
     with pytest.raises(ValueError, match="lacks"):
         record_runs(tmp_path / "x.rrd", [{"robot_pose": run["robot_pose"]}], station="mono")
     with pytest.raises(ValueError, match="differ"):
-        record_runs(tmp_path / "x.rrd", [run], station="mono", compare=[run],
-                    policy_label="expert")
+        record_runs(tmp_path / "x.rrd", [run], station="mono", compare=[run], policy_label="expert")
 
 
 # --------------------------------------------------------------------------- record_dataset
@@ -210,10 +215,20 @@ def test_representative_runs_pick_fastest_median_slowest_and_misses():
     steps = np.array([50, -1, 20, 90, -1, 60, -1])
     final = np.zeros((7, 3))
     final[[1, 4, 6], 0] = [0.5, 0.1, 2.0]  # misses end 0.5, 0.1 and 2.0 m from the goal
-    ds = SimpleNamespace(runs={"reached": steps >= 0, "steps_to_goal": steps,
-                               "final_pose": final, "goal_pose": np.zeros((7, 3))})
+    ds = SimpleNamespace(
+        runs={
+            "reached": steps >= 0,
+            "steps_to_goal": steps,
+            "final_pose": final,
+            "goal_pose": np.zeros((7, 3)),
+        }
+    )
     assert representative_runs(ds) == {
-        2: "fastest", 5: "median", 3: "slowest", 4: "nearest_miss", 6: "farthest_miss"
+        2: "fastest",
+        5: "median",
+        3: "slowest",
+        4: "nearest_miss",
+        6: "farthest_miss",
     }
     ds.runs["reached"] = np.zeros(7, bool)
     assert set(representative_runs(ds, misses=1).values()) == {"nearest_miss"}
@@ -234,8 +249,9 @@ def test_record_dataset_writes_representative_runs(uniform_dir):
 
 def test_record_dataset_puts_a_demo_set_into_one_file(demo_dir, tmp_path):
     ds = Dataset.open(demo_dir)
-    (path,) = record_dataset(demo_dir, out_dir=tmp_path, compare_dir=demo_dir,
-                             labels=("learned", "expert"))
+    (path,) = record_dataset(
+        demo_dir, out_dir=tmp_path, compare_dir=demo_dir, labels=("learned", "expert")
+    )
     assert path.name == "demo-various.rrd"
     temporal, _ = rows_per_entity(path)
     robots = sorted(e for e in temporal if re.fullmatch(r"/world/run_\d{3}/robot", e))
@@ -255,7 +271,8 @@ def test_record_dataset_checks_its_arguments(uniform_dir, demo_dir, tmp_path):
 def test_only_the_recording_module_imports_rerun():
     package = Path(__file__).resolve().parents[1] / "marxbot_mj"
     importers = sorted(
-        p.name for p in package.rglob("*.py")
+        p.name
+        for p in package.rglob("*.py")
         if re.search(r"^\s*(import rerun|from rerun)", p.read_text(), re.MULTILINE)
     )
     assert importers == ["recording.py"]

@@ -19,15 +19,27 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("generate", help="roll out the expert into a dataset")
     p.add_argument("--task", default="fixed_goal", choices=["fixed_goal", "ring_goal"])
     p.add_argument("--station", default="mono", choices=["mono", "poly"])
-    p.add_argument("--runs", type=positive_int, default=None, help="default 2000 (demo poses: their count)")
+    p.add_argument(
+        "--runs", type=positive_int, default=None, help="default 2000 (demo poses: their count)"
+    )
     p.add_argument("--seed", type=non_negative_int, default=0)
-    p.add_argument("--out", required=True, help="dataset folder (resumed if it holds a partial one)")
+    p.add_argument(
+        "--out", required=True, help="dataset folder (resumed if it holds a partial one)"
+    )
     p.add_argument("--initial-poses", default="uniform", choices=INITIAL_POSES)
     p.add_argument("--threads", type=non_negative_int, default=0, help="0: all cores")
-    p.add_argument("--expert", default="clearance", choices=["paper", "clearance"],
-                   help="the paper's law, or ours that keeps clear of the station (docs/EXPERT.md)")
-    p.add_argument("--wheel-noise", type=float, default=0.0, help="multiplicative, e.g. 0.02 (Enki)")
-    p.add_argument("--overwrite", action="store_true", help="replace a dataset made with another config")
+    p.add_argument(
+        "--expert",
+        default="clearance",
+        choices=["paper", "clearance"],
+        help="the paper's law, or ours that keeps clear of the station (docs/EXPERT.md)",
+    )
+    p.add_argument(
+        "--wheel-noise", type=float, default=0.0, help="multiplicative, e.g. 0.02 (Enki)"
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace a dataset made with another config"
+    )
     p.add_argument("--rerun", action="store_true", help="also write rerun recordings of some runs")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=_generate)
@@ -40,8 +52,12 @@ def _generate(args: argparse.Namespace) -> int:
     if runs is None:
         runs = len(DEMO_POSES[args.initial_poses]) if args.initial_poses in DEMO_POSES else 2000
     config = GenerateConfig(
-        task=args.task, station=args.station, runs=runs, seed=args.seed,
-        initial_poses=args.initial_poses, expert=expert_config(args.expert, args.task),
+        task=args.task,
+        station=args.station,
+        runs=runs,
+        seed=args.seed,
+        initial_poses=args.initial_poses,
+        expert=expert_config(args.expert, args.task),
         wheel_noise=args.wheel_noise,
     )
     summary = generate(config, args.out, threads=args.threads, overwrite=args.overwrite)
@@ -60,7 +76,8 @@ def _generate(args: argparse.Namespace) -> int:
 def _print_summary(summary: dict) -> None:
     steps = summary["steps_to_goal"]
     print(
-        f"{summary['runs']} runs, {summary['samples']} samples; reached {summary['reached_fraction']:.2%}"
+        f"{summary['runs']} runs, {summary['samples']} samples; "
+        f"reached {summary['reached_fraction']:.2%}"
         f"; steps to goal median {steps['median']}, max {steps['max']}; touched the station "
         f"{summary['station_contact_fraction']:.2%}; {summary['wall_seconds']} s "
         f"({summary['control_steps_per_s']} control steps/s)"

@@ -41,11 +41,14 @@ class EvaluateConfig:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if self.initial_poses not in INITIAL_POSES:
             raise ValueError(
-                f"unknown initial poses {self.initial_poses!r}: choose one of {', '.join(INITIAL_POSES)}"
+                f"unknown initial poses {self.initial_poses!r}: "
+                f"choose one of {', '.join(INITIAL_POSES)}"
             )
 
 
-def _run_pair(config: GenerateConfig, policy, name: str, out: Path, threads: int) -> tuple[Path, Path]:
+def _run_pair(
+    config: GenerateConfig, policy, name: str, out: Path, threads: int
+) -> tuple[Path, Path]:
     expert_dir, learned_dir = out / "expert", out / "learned"
     generate(config, expert_dir, threads=threads, progress=True)
     generate(config, learned_dir, threads=threads, policy=policy, policy_name=name, progress=True)
@@ -53,7 +56,11 @@ def _run_pair(config: GenerateConfig, policy, name: str, out: Path, threads: int
 
 
 def evaluate(
-    checkpoint: str | Path, out: str | Path, config: EvaluateConfig = EvaluateConfig(), *, threads: int = 0
+    checkpoint: str | Path,
+    out: str | Path,
+    config: EvaluateConfig = EvaluateConfig(),
+    *,
+    threads: int = 0,
 ) -> dict[str, Any]:
     """Drive `checkpoint`'s network from `config.runs` starts and the expert from the same; write
     metrics, figures and recordings into `out`; return the metrics. Finished parts are reused."""
@@ -68,7 +75,9 @@ def evaluate(
     digest = hashlib.sha256(checkpoint_path(checkpoint).read_bytes()).hexdigest()[:12]
     name = f"network {digest}"
     base = dict(task=task, station=station, seed=config.seed)
-    runs = config.runs if config.initial_poses == "uniform" else len(DEMO_POSES[config.initial_poses])
+    runs = (
+        config.runs if config.initial_poses == "uniform" else len(DEMO_POSES[config.initial_poses])
+    )
     main = GenerateConfig(runs=runs, initial_poses=config.initial_poses, **base)
     expert_dir, learned_dir = _run_pair(main, policy, name, out, threads)
     demo_dirs = {}
@@ -92,7 +101,9 @@ def evaluate(
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     metrics["figures"] = [str(p) for p in _figures(out, expert_dir, learned_dir, demo_dirs)]
     if config.rerun:
-        metrics["recordings"] = [str(p) for p in _recordings(out, expert_dir, learned_dir, demo_dirs)]
+        metrics["recordings"] = [
+            str(p) for p in _recordings(out, expert_dir, learned_dir, demo_dirs)
+        ]
     return metrics
 
 
@@ -111,7 +122,7 @@ def _recordings(out: Path, expert_dir: Path, learned_dir: Path, demo_dirs: dict)
     from marxbot_mj.recording import record_dataset
 
     paths = record_dataset(learned_dir, out_dir=out / "recordings", compare_dir=expert_dir)
-    for demo, (e, learned) in demo_dirs.items():
+    for e, learned in demo_dirs.values():
         paths += record_dataset(learned, out_dir=out / "recordings", compare_dir=e)
     return paths
 
@@ -125,7 +136,8 @@ def format_metrics(metrics: dict[str, Any]) -> str:
         rows.append(
             f"{who:8s} success {m['success_strict']:6.1%} strict (1 mm, 0.5°), "
             f"{m['success_docking']:6.1%} docking (2 cm, 5°); final error median "
-            f"{pos['median'] * 100:.1f} cm / {head['median']:.3f} rad (p90 {pos['p90'] * 100:.1f} cm); "
+            f"{pos['median'] * 100:.1f} cm / {head['median']:.3f} rad "
+            f"(p90 {pos['p90'] * 100:.1f} cm); "
             f"touched station {m['station_contact_fraction']:.1%}; R² vs expert along own "
             f"trajectory: linear {scores['r2_linear']:.3f}, angular {scores['r2_angular']:.3f}"
         )
@@ -137,8 +149,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", required=True, help="checkpoint folder written by `train`")
     p.add_argument("--runs", type=positive_int, default=2000)
     p.add_argument("--seed", type=non_negative_int, default=1)
-    p.add_argument("--station", choices=["mono", "poly"], default=None,
-                   help="default: the station the network was trained on")
+    p.add_argument(
+        "--station",
+        choices=["mono", "poly"],
+        default=None,
+        help="default: the station the network was trained on",
+    )
     p.add_argument("--initial-poses", choices=INITIAL_POSES, default="uniform")
     p.add_argument("--out", required=True)
     p.add_argument("--threads", type=non_negative_int, default=0)
@@ -149,8 +165,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _main(args: argparse.Namespace) -> int:
     config = EvaluateConfig(
-        runs=args.runs, seed=args.seed, station=args.station, initial_poses=args.initial_poses,
-        demos=not args.no_demos, rerun=args.rerun,
+        runs=args.runs,
+        seed=args.seed,
+        station=args.station,
+        initial_poses=args.initial_poses,
+        demos=not args.no_demos,
+        rerun=args.rerun,
     )
     metrics = evaluate(args.model, args.out, config, threads=args.threads)
     print(format_metrics(metrics))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any
 
 from marxbot_mj.dataset import Dataset, DatasetError
 from marxbot_mj.generate import GenerateConfig, generate
+from training.argtypes import non_negative_int, positive_int
 from training.experiments import PRESETS, Preset, Training, get_preset
 
 DEFAULT_OUT = Path("logs/experiments")
@@ -67,24 +69,36 @@ def train_one(training: Training, preset: Preset, data: Path, out: Path, timer: 
     from training.models import ModelConfig
     from training.train import TrainConfig, train
 
-    model = ModelConfig(training.arch, dropout=training.dropout, goal_conditioned=training.goal_conditioned)
-    config = TrainConfig(model=model, loss=training.loss, max_epochs=preset.max_epochs, patience=preset.patience)
+    model = ModelConfig(
+        training.arch, dropout=training.dropout, goal_conditioned=training.goal_conditioned
+    )
+    config = TrainConfig(
+        model=model, loss=training.loss, max_epochs=preset.max_epochs, patience=preset.patience
+    )
     return timer.run(f"train {training.name}", train, config, data, out)
 
 
-def evaluate_one(training: Training, preset: Preset, checkpoint: Path, out: Path, timer: Timer,
-                 threads: int) -> dict[str, Any]:
+def evaluate_one(
+    training: Training, preset: Preset, checkpoint: Path, out: Path, timer: Timer, threads: int
+) -> dict[str, Any]:
     from training.evaluate import EvaluateConfig, evaluate
 
     metrics_file = out / "metrics.json"
     if metrics_file.exists():
         return json.loads(metrics_file.read_text())
     config = EvaluateConfig(runs=preset.eval_runs, demos=preset.demos, rerun=True)
-    return timer.run(f"evaluate {training.name}", evaluate, checkpoint, out, config, threads=threads)
+    return timer.run(
+        f"evaluate {training.name}", evaluate, checkpoint, out, config, threads=threads
+    )
 
 
 def run_experiment(
-    preset: Preset, out: Path, *, data_root: Path = DEFAULT_DATA, threads: int = 0
+    preset: Preset,
+    out: Path,
+    *,
+    data_root: Path = DEFAULT_DATA,
+    threads: int = 0,
+    command: str | None = None,
 ) -> Path:
     """Run every stage of `preset` into `out` and write `out/report.md`; returns its path."""
     from training.report import write_report
@@ -94,12 +108,20 @@ def run_experiment(
     results = []
     for training in preset.trainings:
         print(f"== {preset.name}: {training.name} ==")
-        data_config = GenerateConfig(task=training.task, station=training.station, runs=preset.data_runs)
+        data_config = GenerateConfig(
+            task=training.task, station=training.station, runs=preset.data_runs
+        )
         data = prepare_data(data_config, data_root, timer, threads)
         checkpoint = train_one(training, preset, data, out / training.name / "train", timer)
-        metrics = evaluate_one(training, preset, checkpoint, out / training.name / "eval", timer, threads)
-        results.append({"training": training, "data": data, "checkpoint": checkpoint, "closed_loop": metrics})
-        report = write_report(preset, out, results, timer.times)  # after each: partial runs read
+        metrics = evaluate_one(
+            training, preset, checkpoint, out / training.name / "eval", timer, threads
+        )
+        results.append(
+            {"training": training, "data": data, "checkpoint": checkpoint, "closed_loop": metrics}
+        )
+        report = write_report(
+            preset, out, results, timer.times, command or f"marxbot-mj experiment {preset.name}"
+        )  # after each: partial runs read
     return report
 
 
@@ -109,10 +131,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--list", action="store_true", help="show the presets")
     p.add_argument("--out", default=None, help=f"default {DEFAULT_OUT}/NAME")
     p.add_argument("--data", default=str(DEFAULT_DATA), help="dataset cache folder")
-    p.add_argument("--threads", type=int, default=0)
-    p.add_argument("--data-runs", type=int, default=None, help="override the preset's dataset size")
-    p.add_argument("--eval-runs", type=int, default=None, help="override the closed-loop run count")
-    p.add_argument("--max-epochs", type=int, default=None, help="override the preset's epoch cap")
+    p.add_argument("--threads", type=non_negative_int, default=0)
+    p.add_argument("--data-runs", type=positive_int, default=None, help="override the dataset size")
+    p.add_argument("--eval-runs", type=positive_int, default=None, help="override closed-loop runs")
+    p.add_argument("--max-epochs", type=positive_int, default=None, help="override the epoch cap")
     p.set_defaults(func=_main)
 
 
@@ -121,17 +143,25 @@ def _main(args: argparse.Namespace) -> int:
         for preset in PRESETS.values():
             print(f"{preset.name:12s} {preset.description}")
             for t in preset.trainings:
-                print(f"{'':14s}- {t.name}: {t.arch}, dropout {t.dropout}, {t.loss}, {t.station}, {t.task}")
+                what = f"{t.arch}, dropout {t.dropout}, {t.loss}, {t.station}, {t.task}"
+                print(f"{'':14s}- {t.name}: {what}")
         return 0
     preset = get_preset(args.name)
-    overrides = {k: v for k, v in (("data_runs", args.data_runs), ("eval_runs", args.eval_runs),
-                                   ("max_epochs", args.max_epochs)) if v is not None}
-    for key, value in overrides.items():
-        if value < 1:
-            raise ValueError(f"--{key.replace('_', '-')} must be a positive integer, got {value}")
+    overrides = {
+        k: v
+        for k, v in (
+            ("data_runs", args.data_runs),
+            ("eval_runs", args.eval_runs),
+            ("max_epochs", args.max_epochs),
+        )
+        if v is not None
+    }
     preset = replace(preset, **overrides)
     out = Path(args.out) if args.out else DEFAULT_OUT / preset.name
-    report = run_experiment(preset, out, data_root=Path(args.data), threads=args.threads)
+    command = " ".join(["marxbot-mj", *sys.argv[1:]])
+    report = run_experiment(
+        preset, out, data_root=Path(args.data), threads=args.threads, command=command
+    )
     print(f"report: {report}")
     print(f"recordings: {out}/*/eval/recordings/ (open one with `marxbot-mj view FILE`)")
     return 0

@@ -49,26 +49,45 @@ _EXP1 = (
     Training("maxpool", arch="maxpool", dropout=0.0),
     Training("maxpool+dropout", paper_key="maxpool+dropout"),
 )
-_EXP2 = (Training("maxpool+dropout-smoothl1", loss="smooth_l1", paper_key="maxpool+dropout smooth_l1"),)
+_EXP2 = (
+    Training("maxpool+dropout-smoothl1", loss="smooth_l1", paper_key="maxpool+dropout smooth_l1"),
+)
 _EXP3 = (Training("maxpool+dropout-poly", station="poly", paper_key="maxpool+dropout poly"),)
 _TASK2 = (Training("task2-goal-conditioned", station="poly", task="ring_goal"),)
 
 PRESETS: dict[str, Preset] = {
     p.name: p
     for p in (
-        Preset("task1-exp1", "Task 1, monochrome: baseline and max pooling, with and without dropout (MSE)", _EXP1),
-        Preset("task1-exp2", "Task 1, monochrome: max pooling + dropout with the Smooth L1 loss", _EXP2),
+        Preset(
+            "task1-exp1",
+            "Task 1, monochrome: baseline and max pooling, with and without dropout (MSE)",
+            _EXP1,
+        ),
+        Preset(
+            "task1-exp2", "Task 1, monochrome: max pooling + dropout with the Smooth L1 loss", _EXP2
+        ),
         Preset("task1-exp3", "Task 1, polychrome station: max pooling + dropout (MSE)", _EXP3),
         Preset("task2", "Task 2, ring goals, polychrome: the goal-conditioned network", _TASK2),
-        Preset("paper", "All of the paper's experiments: task1-exp1, -exp2, -exp3 and task2", _EXP1 + _EXP2 + _EXP3 + _TASK2),
+        Preset(
+            "paper",
+            "All of the paper's experiments: task1-exp1, -exp2, -exp3 and task2",
+            _EXP1 + _EXP2 + _EXP3 + _TASK2,
+        ),
         Preset(
             "quickstart",
             "The whole pipeline on small settings (about 10 minutes on 2 CPU cores)",
-            (Training("baseline", arch="baseline", dropout=0.0, paper_key="baseline"),
-             Training("maxpool+dropout-poly", station="poly", paper_key="maxpool+dropout poly")),
-            data_runs=300, eval_runs=100, max_epochs=40, patience=8,
-            notes=("300 training runs instead of 2000, at most 40 epochs with patience 8 instead of 500"
-                   " and 20, 100 closed-loop runs instead of 2000: numbers are indicative only",),
+            (
+                Training("baseline", arch="baseline", dropout=0.0, paper_key="baseline"),
+                Training("maxpool+dropout-poly", station="poly", paper_key="maxpool+dropout poly"),
+            ),
+            data_runs=300,
+            eval_runs=100,
+            max_epochs=40,
+            patience=8,
+            notes=(
+                "300 training runs instead of 2000, at most 40 epochs with patience 8 instead of "
+                "500 and 20, 100 closed-loop runs instead of 2000: numbers are indicative only",
+            ),
         ),
     )
 }
@@ -76,5 +95,7 @@ PRESETS: dict[str, Preset] = {
 
 def get_preset(name: str) -> Preset:
     if name not in PRESETS:
-        raise ValueError(f"unknown experiment {name!r}: choose one of {', '.join(PRESETS)} (see --list)")
+        raise ValueError(
+            f"unknown experiment {name!r}: choose one of {', '.join(PRESETS)} (see --list)"
+        )
     return PRESETS[name]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import platform
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
 
@@ -18,14 +18,43 @@ _PAPER_CLOSED_LOOP = (
 )
 
 
+_OFFLINE_COLUMNS = [
+    "network",
+    "station",
+    "loss",
+    "R² linear (ours)",
+    "R² angular (ours)",
+    "orig. R² linear",
+    "orig. R² angular",
+    "paper orig. R² linear",
+    "paper orig. R² angular",
+    "best epoch",
+]
+_CLOSED_LOOP_COLUMNS = [
+    "controller",
+    "strict success (1 mm, 0.5°)",
+    "docking success (2 cm, 5°)",
+    "final position error median [IQR] (cm)",
+    "final heading error median (rad)",
+    "p90 position (cm)",
+    "touched station",
+    "path length vs expert",
+    "R² linear / angular vs expert along own trajectory",
+]
+
+
+def _row(cells: list[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
 def _f(value: float | None, digits: int = 3) -> str:
     return "–" if value is None or value != value else f"{value:.{digits}f}"
 
 
 def _offline_rows(results: list[dict], out: Path) -> list[str]:
     rows = [
-        "| network | station | loss | R² linear (ours) | R² angular (ours) | orig. R² linear | orig. R² angular | paper orig. R² linear | paper orig. R² angular | best epoch |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        _row(_OFFLINE_COLUMNS),
+        _row(["---"] * len(_OFFLINE_COLUMNS)),
     ]
     for r in results:
         t = r["training"]
@@ -35,7 +64,8 @@ def _offline_rows(results: list[dict], out: Path) -> list[str]:
         paper = PAPER_R2.get(t.paper_key or "", (None, None))
         rows.append(
             f"| {t.name} | {t.station} | {t.loss} | {_f(lin['r2'])} | {_f(ang['r2'])} | "
-            f"{_f(lin['r2_original'])} | {_f(ang['r2_original'])} | {_f(paper[0])} | {_f(paper[1])} | "
+            f"{_f(lin['r2_original'])} | {_f(ang['r2_original'])} | "
+            f"{_f(paper[0])} | {_f(paper[1])} | "
             f"{metrics['best_epoch']} of {metrics['epochs']} |"
         )
     return rows
@@ -43,8 +73,8 @@ def _offline_rows(results: list[dict], out: Path) -> list[str]:
 
 def _closed_loop_rows(results: list[dict]) -> list[str]:
     rows = [
-        "| controller | strict success (1 mm, 0.5°) | docking success (2 cm, 5°) | final position error median [IQR] (cm) | final heading error median (rad) | p90 position (cm) | touched station | path length vs expert | R² linear / angular vs expert along own trajectory |",
-        "|---|---|---|---|---|---|---|---|---|",
+        _row(_CLOSED_LOOP_COLUMNS),
+        _row(["---"] * len(_CLOSED_LOOP_COLUMNS)),
     ]
     for r in results:
         for who in ("learned", "expert"):
@@ -56,7 +86,8 @@ def _closed_loop_rows(results: list[dict]) -> list[str]:
             rows.append(
                 f"| {name} | {m['success_strict']:.1%} | {m['success_docking']:.1%} | "
                 f"{pos['median'] * 100:.2f} [{pos['q25'] * 100:.2f}, {pos['q75'] * 100:.2f}] | "
-                f"{_f(head['median'])} | {pos['p90'] * 100:.2f} | {m['station_contact_fraction']:.1%} | "
+                f"{_f(head['median'])} | {pos['p90'] * 100:.2f} | "
+                f"{m['station_contact_fraction']:.1%} | "
                 f"{_f(ratio, 2)} | {_f(scores['r2_linear'])} / {_f(scores['r2_angular'])} |"
             )
     return rows
@@ -74,32 +105,39 @@ def _figures(results: list[dict], out: Path) -> list[str]:
             lines.append(f"![{name}: {path.stem}]({rel})")
         recordings = sorted((out / name / "eval" / "recordings").glob("*.rrd"))
         if recordings:
-            lines.append(
-                f"\nRerun recordings: {', '.join(f'`{os.path.relpath(p, out)}`' for p in recordings)} "
-                "(`marxbot-mj view FILE`)."
-            )
+            names = ", ".join(f"`{os.path.relpath(p, out)}`" for p in recordings)
+            lines.append(f"\nRerun recordings: {names} (`marxbot-mj view FILE`).")
     return lines
 
 
-def write_report(preset: Preset, out: Path, results: list[dict], timings: dict[str, float]) -> Path:
-    versions = {n: metadata.version(n) for n in ("marxbot-mj", "mujoco", "dm-control", "torch", "numpy")}
+def write_report(
+    preset: Preset, out: Path, results: list[dict], timings: dict[str, float], command: str
+) -> Path:
+    versions = {
+        n: metadata.version(n) for n in ("marxbot-mj", "mujoco", "dm-control", "torch", "numpy")
+    }
     lines = [
         f"# Experiment `{preset.name}`",
         "",
         preset.description + ".",
         "",
-        f"Command: `marxbot-mj experiment {preset.name}`; written {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC on "
-        f"{platform.machine()} with {os.cpu_count()} CPU cores, Python {platform.python_version()}; "
-        + ", ".join(f"{k} {v}" for k, v in versions.items()) + ".",
+        f"Command: `{command}`; written {datetime.now(UTC):%Y-%m-%d %H:%M} UTC on "
+        f"{platform.machine()} with {os.cpu_count()} CPU cores, "
+        f"Python {platform.python_version()}; "
+        + ", ".join(f"{k} {v}" for k, v in versions.items())
+        + ".",
         "",
         f"Settings: {preset.data_runs} expert runs per dataset (70/15/15 % by run), at most "
         f"{preset.max_epochs} epochs with early stopping after {preset.patience}, "
         f"{preset.eval_runs} closed-loop runs from unseen starts (seed 1; data seed 0).",
         *[f"\n**Differs from the paper:** {note}" for note in preset.notes],
         *(
-            [f"\n**Partial:** {len(results)} of {len(preset.trainings)} trainings are done; "
-             f"run the same command again to continue."]
-            if len(results) < len(preset.trainings) else []
+            [
+                f"\n**Partial:** {len(results)} of {len(preset.trainings)} trainings are done; "
+                f"run the same command again to continue."
+            ]
+            if len(results) < len(preset.trainings)
+            else []
         ),
         "",
         "## Offline: validation set",
@@ -131,7 +169,11 @@ def write_report(preset: Preset, out: Path, results: list[dict], timings: dict[s
         "```json",
         json.dumps(
             [
-                {"training": r["training"].__dict__, "dataset": str(r["data"]), "checkpoint": str(r["checkpoint"])}
+                {
+                    "training": r["training"].__dict__,
+                    "dataset": str(r["data"]),
+                    "checkpoint": str(r["checkpoint"]),
+                }
                 for r in results
             ],
             indent=2,

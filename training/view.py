@@ -24,7 +24,9 @@ def viewer_command(path: Path, web: bool) -> list[str]:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("view", help="open a .rrd recording in the rerun viewer")
     p.add_argument("path", help="a .rrd file, or a folder of them")
-    p.add_argument("--web", action="store_true", help="serve the web viewer instead (no display needed)")
+    p.add_argument(
+        "--web", action="store_true", help="serve the web viewer instead (no display needed)"
+    )
     p.set_defaults(func=_main)
 
 
@@ -36,8 +38,9 @@ def _main(args: argparse.Namespace) -> int:
     web = args.web or not has_display()
     if web and not args.web:
         print(
-            "no display here: serving rerun's web viewer instead; open the URL it prints in a browser "
-            "(over ssh, forward the port first: ssh -L 9090:localhost:9090 -L 9876:localhost:9876 HOST), "
+            "no display here: serving rerun's web viewer instead; open the URL it prints in a "
+            "browser (over ssh, forward the ports first: "
+            "ssh -L 9090:localhost:9090 -L 9876:localhost:9876 HOST), "
             "or copy the file to a machine with a display and run `rerun FILE`",
             file=sys.stderr,
         )

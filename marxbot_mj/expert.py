@@ -15,6 +15,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from marxbot_mj import constants as C
+
 __all__ = [
     "ExpertConfig",
     "Expert",
@@ -284,10 +286,8 @@ def in_strip(robot_pose: np.ndarray, config: ExpertConfig, margin: float = 0.0) 
     return (x >= lo - margin) & (x <= hi + margin) & (np.abs(y) <= config.strip_half_width + margin)
 
 
-# Station boxes (x_min, x_max, y_min, y_max), as in constants.STATION_BOXES (kept free of imports).
-_STATION_BOXES = np.array(
-    [(-0.17, 0.23, 0.10, 0.20), (-0.17, 0.23, -0.20, -0.10), (-0.17, -0.07, -0.10, 0.10)]
-)
+# Station boxes (x_min, x_max, y_min, y_max): arm +y, arm -y, back wall.
+_STATION_BOXES = np.array(C.STATION_BOXES)
 
 
 def segment_blocked(start: np.ndarray, end: np.ndarray, margin: float) -> np.ndarray:

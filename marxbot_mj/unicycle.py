@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 from collections.abc import Callable
 
 import numpy as np
 
+from marxbot_mj import constants as C
 from marxbot_mj.expert import Expert, ExpertConfig, unicycle_command, wheel_speeds, wrap_angle
 
 __all__ = [
@@ -30,16 +30,13 @@ __all__ = [
     "reference_statistics",
 ]
 
-TASK1_GOAL = np.array([0.3898, 0.0, math.pi])  # REFERENCE.md Task 1: facing into the station
-# (x_min, x_max, y_min, y_max): arm +y, arm -y, back wall (REFERENCE.md "Docking station")
-STATION_BOXES = np.array(
-    [[-0.17, 0.23, 0.10, 0.20], [-0.17, 0.23, -0.20, -0.10], [-0.17, -0.07, -0.10, 0.10]]
-)
-ROBOT_RADIUS = 0.085  # m, Enki marXbot
-POSITION_TOLERANCE = 1e-3  # m (paper)
-HEADING_TOLERANCE = math.radians(0.5)  # rad (paper)
-INITIAL_RADIUS = 1.8  # m (paper, Task 1)
-CLEARANCE = 0.01  # m between robot disc and station at reset (ours)
+TASK1_GOAL = np.array(C.FIXED_GOAL)  # REFERENCE.md Task 1: facing into the station
+STATION_BOXES = np.array(C.STATION_BOXES)
+ROBOT_RADIUS = C.ROBOT_RADIUS
+POSITION_TOLERANCE = C.GOAL_POSITION_TOLERANCE
+HEADING_TOLERANCE = C.GOAL_HEADING_TOLERANCE
+INITIAL_RADIUS = C.INITIAL_RADIUS
+CLEARANCE = C.STATION_CLEARANCE
 
 
 def arc_step(pose: np.ndarray, wheels: np.ndarray, axle: float, dt: float) -> np.ndarray:

@@ -12,6 +12,7 @@ from training.evaluate import EvaluateConfig, evaluate
 from training.experiment import dataset_dir, run_experiment
 from training.experiments import PRESETS, get_preset
 from training.models import ModelConfig
+from training.report import publish
 from training.train import TrainConfig, train
 
 
@@ -107,6 +108,10 @@ def test_quickstart_pipeline_at_tiny_size(tmp_path):
     assert "| baseline |" in text and "0.538" in text  # our row beside the paper's
     assert "## Closed loop" in text and "expert (mono)" in text
     assert (tmp_path / "exp" / "timings.json").exists()
+    copied = publish(tmp_path / "exp", tmp_path / "published")
+    assert (tmp_path / "published" / "report.md").read_text() == text
+    assert len(copied) > 3 and all(p.exists() for p in copied)
+    assert text.count("![") == len(copied) - 1
     # A second call reuses every finished stage.
     before = (tmp_path / "exp" / "baseline" / "eval" / "metrics.json").stat().st_mtime
     run_experiment(preset, tmp_path / "exp", data_root=tmp_path / "data")

@@ -135,6 +135,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data-runs", type=positive_int, default=None, help="override the dataset size")
     p.add_argument("--eval-runs", type=positive_int, default=None, help="override closed-loop runs")
     p.add_argument("--max-epochs", type=positive_int, default=None, help="override the epoch cap")
+    p.add_argument(
+        "--publish",
+        default=None,
+        metavar="DIR",
+        help="also copy report.md and its figures to DIR (e.g. docs/results)",
+    )
     p.set_defaults(func=_main)
 
 
@@ -163,5 +169,10 @@ def _main(args: argparse.Namespace) -> int:
         preset, out, data_root=Path(args.data), threads=args.threads, command=command
     )
     print(f"report: {report}")
+    if args.publish:
+        from training.report import publish
+
+        copied = publish(out, Path(args.publish))
+        print(f"published {len(copied)} files to {args.publish}/")
     print(f"recordings: {out}/*/eval/recordings/ (open one with `marxbot-mj view FILE`)")
     return 0

@@ -184,3 +184,21 @@ def write_report(
     report = out / "report.md"
     report.write_text("\n".join(lines))
     return report
+
+
+def publish(out: Path, dest: Path) -> list[Path]:
+    """Copy `out/report.md` and every figure it embeds to `dest`, keeping relative paths (for
+    committing results without datasets, checkpoints or recordings)."""
+    import re
+    import shutil
+
+    report = (out / "report.md").read_text()
+    copied = [dest / "report.md"]
+    dest.mkdir(parents=True, exist_ok=True)
+    for rel in re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", report):
+        target = dest / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(out / rel, target)
+        copied.append(target)
+    (dest / "report.md").write_text(report)
+    return copied

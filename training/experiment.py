@@ -162,7 +162,12 @@ def _main(args: argparse.Namespace) -> int:
         )
         if v is not None
     }
-    preset = replace(preset, **overrides)
+    notes = tuple(
+        f"--{key.replace('_', '-')} {value} instead of the preset's {getattr(preset, key)}"
+        for key, value in overrides.items()
+        if value != getattr(preset, key)
+    )
+    preset = replace(preset, **overrides, notes=preset.notes + notes)
     out = Path(args.out) if args.out else DEFAULT_OUT / preset.name
     command = " ".join(["marxbot-mj", *sys.argv[1:]])
     report = run_experiment(

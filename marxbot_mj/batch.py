@@ -34,7 +34,6 @@ class BatchObservation:
     robot_pose: np.ndarray  # (N, 3) privileged true pose, for omniscient policies only
     goal_pose: np.ndarray  # (N, 3)
     active: np.ndarray  # (N,) bool: runs still going; others' outputs are ignored
-    step: int
 
 
 class Policy(Protocol):
@@ -211,7 +210,7 @@ class BatchRunner:
                 command = clamped.astype(np.float64)
             else:
                 obs = BatchObservation(
-                    distance, colour, goal_observation(goals), poses, goals, active, int(t.max())
+                    distance, colour, goal_observation(goals), poses, goals, active
                 )
                 command = np.asarray(policy(obs), np.float64)
                 if command.shape != (n, 2) or not np.all(np.isfinite(command[rows])):

@@ -25,7 +25,6 @@ from marxbot_mj.model import check_station
 from marxbot_mj.physics import Physics, wrap_angle
 
 TASKS = ("fixed_goal", "ring_goal")
-INITIAL_POSES = ("uniform",)
 
 
 def station_distance(xy: np.ndarray) -> np.ndarray:

@@ -1,6 +1,7 @@
 """`marxbot-mj`: the experiment runner's command line.
 
-Subcommands import their modules lazily, so `marxbot-mj generate` never loads torch.
+Building the parser imports `training.train`, and so torch (about 1 s); the simulation package
+`marxbot_mj` itself never imports torch.
 """
 
 from __future__ import annotations
@@ -132,29 +133,16 @@ def _bench_train(args: argparse.Namespace) -> int:
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
-    try:
-        from training import train
-    except ImportError as error:
-        if getattr(error, "name", None) not in ("training.train", "training"):
-            raise
-        return
+    from training import train
+
     p = sub.add_parser("train", help="train a network on a dataset")
     train.add_arguments(p)
     p.set_defaults(func=train.main)
 
 
-def _add_optional(sub: argparse._SubParsersAction, module: str) -> None:
-    """Subcommands whose modules may not be present in a partial checkout stay out of --help."""
-    import importlib
-
-    try:
-        importlib.import_module(module).register(sub)
-    except ModuleNotFoundError as error:
-        if error.name != module:
-            raise
-
-
 def build_parser() -> argparse.ArgumentParser:
+    from training import evaluate, experiment, view
+
     parser = argparse.ArgumentParser(
         prog="marxbot-mj",
         description="Learning relative interactions through imitation, in MuJoCo.",
@@ -162,9 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_generate(sub)
     _add_train(sub)
-    _add_optional(sub, "training.evaluate")
-    _add_optional(sub, "training.experiment")
-    _add_optional(sub, "training.view")
+    evaluate.register(sub)
+    experiment.register(sub)
+    view.register(sub)
     _add_bench(sub)
     return parser
 

@@ -75,7 +75,7 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "quickstart",
-            "The whole pipeline on small settings (about 10 minutes on 2 CPU cores)",
+            "The whole pipeline on small settings (4–7 minutes on 2 CPU cores)",
             (
                 Training("baseline", arch="baseline", dropout=0.0, paper_key="baseline"),
                 Training("maxpool+dropout-poly", station="poly", paper_key="maxpool+dropout poly"),

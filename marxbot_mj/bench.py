@@ -82,39 +82,54 @@ def bench_physics(seconds: float = 2.0) -> dict[str, Any]:
 def _bare_replay_control_steps_per_s(dataset_dir: str, threads: int) -> float:
     """Control steps/s of bare batched mj_step doing exactly the generation's physics: every run
     restarted from its initial pose and driven by its recorded wheel commands, all runs at once
-    (the batch never drains before the end), same threads, no scans, expert, policy or writes."""
+    in one batch on all `threads` (the batch never drains before the end); no scans, expert,
+    policy or writes."""
+    from marxbot_mj.batch import Lane
     from marxbot_mj.dataset import Dataset
-    from marxbot_mj.generate import GenerateConfig, make_runner
+    from marxbot_mj.model import build_model, build_static_model
 
     ds = Dataset.open(dataset_dir)
-    runner = make_runner(GenerateConfig(runs=ds.num_runs), threads, slots=ds.num_runs)
+    config = ds.attrs["config"]
+    model = build_model(config["station"], rangefinders=False)
+    lane = Lane(model, build_static_model(config["station"]), ds.num_runs, threads)
     commands = ds.steps(keys=["applied_command"])["applied_command"].astype(np.float64)
     starts = np.concatenate([[0], ds.episode_ends[:-1]])
     lengths = ds.episode_ends - starts
-    substeps = round(C.CONTROL_TIMESTEP / runner.model.opt.timestep)
+    slots = np.arange(ds.num_runs)
+    lane.start(slots, ds.runs["initial_pose"])
     stepping = 0.0
-    for first in range(0, ds.num_runs, runner.capacity):
-        runs = np.arange(first, min(first + runner.capacity, ds.num_runs))
-        slots = np.arange(len(runs))
-        runner._start(slots, ds.runs["initial_pose"][runs])
-        for t in range(int(lengths[runs].max())):
-            active = lengths[runs] > t
-            rows = slots[active]
-            runner.ctrl[rows] = commands[starts[runs[active]] + t]
-            begin = time.perf_counter()
-            runner.batch.step(rows, nstep=substeps)
-            stepping += time.perf_counter() - begin
+    for t in range(int(lengths.max())):
+        rows = slots[lengths > t]
+        lane.ctrl[rows[:, None], lane.actuators] = commands[starts[rows] + t]
+        begin = time.perf_counter()
+        lane.batch.step(rows, nstep=lane.substeps)
+        stepping += time.perf_counter() - begin
     return float(lengths.sum()) / stepping
 
 
-def bench_generate(runs: int = 2000, threads: int = 0) -> dict[str, Any]:
-    """Task 1 dataset generation (expert, scans, dataset writing) vs bare batched physics."""
+def bench_generate(runs: int = 2000, threads: int = 0, repeat: int = 3) -> dict[str, Any]:
+    """Task 1 dataset generation (expert, scans, dataset writing) vs bare batched physics.
+
+    Each of `repeat` rounds generates the dataset, then replays its commands through bare
+    `mj_step`; the ratio is taken per round, so both sides of one ratio see the same machine,
+    and the median round is reported (this machine's speed drifts by 15 % within a minute).
+    """
     from marxbot_mj.generate import GenerateConfig, generate
 
+    if repeat < 1:
+        raise ValueError(f"repeat must be a positive integer, got {repeat}")
     config = GenerateConfig(runs=runs)
-    with tempfile.TemporaryDirectory() as out:
-        summary = generate(config, out, threads=threads, progress=False)
-        bare = _bare_replay_control_steps_per_s(out, threads)
+    rounds = []
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as out:
+            summary = generate(config, out, threads=threads, progress=False)
+            bare = _bare_replay_control_steps_per_s(out, threads)
+        rounds.append((summary["control_steps_per_s"] / bare, summary, bare))
+        print(
+            f"  round {len(rounds)}: {summary['control_steps_per_s']:,.0f} vs bare {bare:,.0f} "
+            f"control steps/s -> {rounds[-1][0]:.3f} ({summary['wall_seconds']} s in all)"
+        )
+    ratio, summary, bare = sorted(rounds, key=lambda r: r[0])[(repeat - 1) // 2]
     ours = summary["control_steps_per_s"]
     result = {
         "machine": machine(),
@@ -122,19 +137,20 @@ def bench_generate(runs: int = 2000, threads: int = 0) -> dict[str, Any]:
         "threads": threads or os.cpu_count(),
         "samples": summary["samples"],
         "wall_seconds": summary["wall_seconds"],
+        "setup_seconds": summary["setup_seconds"],
         "control_steps_per_s": ours,
         "sim_seconds_per_wall_second": round(ours * C.CONTROL_TIMESTEP, 1),
         "bare_physics_control_steps_per_s": round(bare),
-        "ratio_to_bare_physics": round(ours / bare, 3),
+        "ratio_to_bare_physics": round(ratio, 3),
+        "ratios": [round(r[0], 3) for r in rounds],
         "reached_fraction": summary["reached_fraction"],
     }
     print(
         f"generate {runs} Task 1 runs ({result['samples']:,} samples) in "
-        f"{result['wall_seconds']} s "
+        f"{result['wall_seconds']} s ({result['setup_seconds']} s of setup) "
         f"on {result['threads']} threads: {ours:,.0f} control steps/s "
         f"({result['sim_seconds_per_wall_second']} simulated s per wall s)\n"
         f"bare batched mj_step replaying the same runs' commands: {bare:,.0f} control steps/s "
-        "-> ratio "
-        f"{result['ratio_to_bare_physics']:.2f}"
+        f"-> ratio {ratio:.2f} (median of {repeat} rounds: {result['ratios']})"
     )
     return result

@@ -28,14 +28,14 @@ import zarr
 from zarr.codecs import BloscCodec
 
 FORMAT = "marxbot-mj-dataset"
-VERSION = 1
+VERSION = 2  # 2: scan_colour uint8 (was float32 in [0, 1])
 STORE_NAME = "dataset.zarr"
 SPLITS = ("train", "validation", "test")  # split codes 0, 1, 2 in meta/split
 
 # name: (shape after the step axis, dtype, meaning)
 STEP_KEYS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "scan_distance": ((180,), "float32", "m, ray i at angle -pi + i*2pi/180 in the robot frame"),
-    "scan_colour": ((180, 3), "float32", "RGB in [0, 1] of the surface each ray hit"),
+    "scan_colour": ((180, 3), "uint8", "8-bit RGB of the surface each ray hit"),
     "robot_pose": ((3,), "float64", "x, y (m), yaw (rad) in the station frame"),
     "goal_pose": ((3,), "float64", "x, y (m), yaw (rad) in the station frame"),
     "expert_command": ((2,), "float32", "left, right rim speed (m/s) as the law computed it"),
@@ -55,10 +55,21 @@ RUN_KEYS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "steps_to_goal": ((), "int32", "control steps until first reached, -1 if never"),
     "split": ((), "uint8", "0 train, 1 validation, 2 test"),
 }
-_STEP_CHUNK = 8192
-_COMPRESSOR = BloscCodec(
-    cname="zstd", clevel=1, shuffle="shuffle"
-)  # 4x faster reads than 3, 5 % larger
+
+
+def _chunk_rows(prefix: str, shape: tuple[int, ...]) -> int:
+    """Rows per chunk: 8192 steps of a scan (6-18 MB raw); 65536 steps of the small per-step
+    arrays, whose cost is per chunk; 4096 runs of the per-run arrays."""
+    if prefix == "meta":
+        return 4096
+    return 8192 if shape and shape[0] == 180 else 65536
+
+
+# lz4 compresses 4x and decompresses 4x faster than zstd level 1, for a file ~20 % larger: the
+# writer shares the cores with the simulation, and training reads the file many times.
+_COMPRESSOR = BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
+# Writing every chunk skips zarr's test of each for all-fill-value, a full pass over the data.
+_WRITE_CONFIG = {"write_empty_chunks": True}
 
 
 class DatasetError(ValueError):
@@ -125,12 +136,12 @@ class DatasetWriter:
                     )
             self.folder.mkdir(parents=True, exist_ok=True)
             self._group = zarr.open_group(store, mode="w")
-            for prefix, keys, chunk in (("data", STEP_KEYS, _STEP_CHUNK), ("meta", RUN_KEYS, 4096)):
+            for prefix, keys in (("data", STEP_KEYS), ("meta", RUN_KEYS)):
                 for name, (shape, dtype, _) in keys.items():
                     self._group.create_array(
                         f"{prefix}/{name}",
                         shape=(0, *shape),
-                        chunks=(chunk, *shape),
+                        chunks=(_chunk_rows(prefix, shape), *shape),
                         dtype=dtype,
                         compressors=_COMPRESSOR,
                     )
@@ -162,10 +173,10 @@ class DatasetWriter:
         ends = self._group["meta/episode_ends"]
         offset = int(ends[ends.shape[0] - 1]) if ends.shape[0] else 0
         with _deferred_interrupt():
-            for name in STEP_KEYS:
-                self._group[f"data/{name}"].append(np.asarray(steps[name]))
-            for name in RUN_KEYS:
-                self._group[f"meta/{name}"].append(np.asarray(runs[name]))
+            for prefix, keys, values in (("data", STEP_KEYS, steps), ("meta", RUN_KEYS, runs)):
+                for name in keys:
+                    array = self._group[f"{prefix}/{name}"].with_config(_WRITE_CONFIG)
+                    array.append(np.asarray(values[name]))
             ends.append(offset + np.cumsum(lengths))
 
     def finish(self, summary: dict[str, Any]) -> None:
@@ -185,6 +196,11 @@ def _open_group(store: Path, mode: str) -> zarr.Group:
         raise DatasetError(f"{store} is not a marxbot-mj dataset ({error})") from None
     if group.attrs.get("format") != FORMAT:
         raise DatasetError(f"{store} is a zarr group but not a marxbot-mj dataset")
+    if group.attrs.get("version") != VERSION:
+        raise DatasetError(
+            f"{store} is a version {group.attrs.get('version')} dataset; this marxbot-mj reads "
+            f"version {VERSION}: generate it again (--overwrite replaces it)"
+        )
     return group
 
 

@@ -286,30 +286,27 @@ def in_strip(robot_pose: np.ndarray, config: ExpertConfig, margin: float = 0.0) 
     return (x >= lo - margin) & (x <= hi + margin) & (np.abs(y) <= config.strip_half_width + margin)
 
 
-# Station boxes (x_min, x_max, y_min, y_max): arm +y, arm -y, back wall.
+# Station boxes as (x_min, y_min) and (x_max, y_max) corners: arm +y, arm -y, back wall.
 _STATION_BOXES = np.array(C.STATION_BOXES)
+_BOX_LOW, _BOX_HIGH = _STATION_BOXES[:, [0, 2]], _STATION_BOXES[:, [1, 3]]
 
 
 def segment_blocked(start: np.ndarray, end: np.ndarray, margin: float) -> np.ndarray:
     """(N,) bool: the segments start -> end, (N, 2) each, cross a station box grown by margin.
 
-    The slab test (Liang-Barsky) against each box, vectorised over segments.
+    The slab test (Liang-Barsky), vectorised over segments, boxes and axes at once.
     """
-    d = end - start
-    blocked = np.zeros(len(start), dtype=bool)
+    p, d = start[:, None, :], (end - start)[:, None, :]  # (N, 1, 2) against (3, 2) boxes
+    low, high = _BOX_LOW - margin, _BOX_HIGH + margin
     with np.errstate(divide="ignore", invalid="ignore"):
-        for x0, x1, y0, y1 in _STATION_BOXES:
-            lo = np.zeros(len(start))
-            hi = np.ones(len(start))
-            for axis, (a, b) in enumerate(((x0 - margin, x1 + margin), (y0 - margin, y1 + margin))):
-                p, q = start[:, axis], d[:, axis]
-                t0, t1 = (a - p) / q, (b - p) / q
-                inside = (p >= a) & (p <= b)
-                t_near = np.where(q == 0, np.where(inside, -np.inf, np.inf), np.minimum(t0, t1))
-                t_far = np.where(q == 0, np.where(inside, np.inf, -np.inf), np.maximum(t0, t1))
-                lo, hi = np.maximum(lo, t_near), np.minimum(hi, t_far)
-            blocked |= lo <= hi
-    return blocked
+        t0, t1 = (low - p) / d, (high - p) / d
+    inside = (p >= low) & (p <= high)
+    parallel = d == 0  # the segment never crosses this slab's edges: in it throughout or never
+    t_near = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t0, t1))
+    t_far = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t0, t1))
+    entry = np.maximum(t_near.max(axis=2), 0.0)
+    leave = np.minimum(t_far.min(axis=2), 1.0)
+    return (entry <= leave).any(axis=1)
 
 
 class Expert:

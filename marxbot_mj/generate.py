@@ -106,8 +106,8 @@ def draw_runs(config: GenerateConfig) -> tuple[np.ndarray, np.ndarray]:
     return initial, goals
 
 
-SLOTS = 500  # runs simulated at once; the result does not depend on it (tested)
-FLUSH_RUNS = 250  # completed runs written together
+SLOTS = 1000  # runs simulated at once; the result does not depend on it (tested)
+MIN_BLOCK_RUNS = 100  # completed runs written together, at least (each write costs ~0.1 s)
 
 
 def make_runner(config: GenerateConfig, threads: int, slots: int = SLOTS) -> BatchRunner:
@@ -165,7 +165,7 @@ def generate(
     ready: list[tuple[int, dict, dict]] = []
     # Assembling, compressing and writing blocks overlap the simulation, in run order.
     pool = ThreadPoolExecutor(max_workers=1)
-    in_flight: list[Future] = []
+    in_flight: list[Future] = []  # the block being written, if any
 
     def append(block: list[tuple[int, dict, dict]]) -> None:
         ids = np.array([run for run, _, _ in block])
@@ -178,23 +178,27 @@ def generate(
         runs["steps_to_goal"] = runs["steps_to_goal"].astype(np.int32)
         writer.append(steps, runs)
 
-    def write(wait: bool = False) -> None:
-        if ready:
+    def write(final: bool = False) -> None:
+        """Hand the ready runs to the writer thread whenever it is free, so blocks grow while it
+        is busy and little is left to write at the end; `final` waits and writes everything."""
+        if in_flight and (final or in_flight[0].done()):
+            in_flight.pop().result()  # re-raises a failed write
+        if ready and not in_flight and (final or len(ready) >= MIN_BLOCK_RUNS):
             in_flight.append(pool.submit(append, list(ready)))
             ready.clear()
-        while in_flight and (wait or in_flight[0].done()):
-            in_flight.pop(0).result()  # re-raises a failed write
+        if final and in_flight:
+            in_flight.pop().result()
 
     pending: dict[int, tuple[dict, dict]] = {}
     next_run, simulated = done, 0
     todo = slice(done, config.runs)
+
+    def on_step(samples: int) -> None:
+        bar.set_postfix_str(f"{samples:,} control steps", refresh=False)
+
+    simulating = time.perf_counter()  # setup (models, poses, dataset folder) ends here
+    runs_left = runner.run(initial[todo], goals[todo], policy, noise_seeds[todo], on_step)
     try:
-
-        def on_step(k: int) -> None:
-            if k % 10 == 0:
-                bar.set_postfix_str(f"control step {k}")
-
-        runs_left = runner.run(initial[todo], goals[todo], policy, noise_seeds[todo], on_step)
         for offset, steps, result in runs_left:
             pending[done + offset] = (steps, result)
             simulated += result["length"]
@@ -202,19 +206,24 @@ def generate(
             while next_run in pending:
                 ready.append((next_run, *pending.pop(next_run)))
                 next_run += 1
-            if len(ready) >= FLUSH_RUNS:
-                write()
+            write()
     finally:  # on Ctrl-C or a crash too: keep every run that is complete and in order
-        write(wait=True)
+        runs_left.close()  # stops the simulation threads
+        write(final=True)
         pool.shutdown()
         bar.close()
-    summary = summarize(out, time.perf_counter() - started, simulated)
+    end = time.perf_counter()
+    summary = summarize(out, end - started, end - simulating, simulated)
     writer.finish(summary)
     Path(out, "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
-def summarize(out: str | Path, wall_seconds: float, simulated_steps: int) -> dict[str, Any]:
+def summarize(
+    out: str | Path, wall_seconds: float, simulating_seconds: float, simulated_steps: int
+) -> dict[str, Any]:
+    """The dataset's figures. `control_steps_per_s` counts the simulating time (every control
+    step with its scan, expert and policy, and the writing), not the setup before it."""
     from marxbot_mj.dataset import Dataset
 
     ds = Dataset.open(out)
@@ -240,7 +249,8 @@ def summarize(out: str | Path, wall_seconds: float, simulated_steps: int) -> dic
         },
         "station_contact_fraction": float(touched.mean()),
         "wall_seconds": round(wall_seconds, 2),
-        "control_steps_per_s": round(simulated_steps / wall_seconds, 1)
+        "setup_seconds": round(wall_seconds - simulating_seconds, 2),
+        "control_steps_per_s": round(simulated_steps / simulating_seconds, 1)
         if simulated_steps
         else None,
     }

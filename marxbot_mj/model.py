@@ -50,6 +50,19 @@ def build_model(station: str = "mono", *, rangefinders: bool = True) -> mujoco.M
     return spec.compile()
 
 
+def build_static_model(station: str = "mono") -> mujoco.MjModel:
+    """The scene without the robot: only what the scanner's rays can hit, which never moves.
+
+    Rays cast in it give the same hits as in the full scene with the robot excluded, and
+    need no kinematics of the robot, so the batched runner scans in it.
+    """
+    spec = build_spec(station)
+    spec.delete(spec.body(C.ROBOT_BODY))
+    for element in [*spec.sensors, *spec.actuators]:  # all of them refer to the robot
+        spec.delete(element)
+    return spec.compile()
+
+
 def model_hash(model: mujoco.MjModel) -> str:
     """SHA-256 of the compiled model's MJB: names the exact physics a dataset was made with."""
     buffer = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)

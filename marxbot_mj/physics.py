@@ -100,7 +100,7 @@ class Physics(dm_mujoco.Physics):
         return bool(self.named.data.sensordata[C.STATION_CONTACT_SENSOR][0] > 0)
 
     def scan(self) -> tuple[np.ndarray, np.ndarray]:
-        """The scanner's readings: distance (180,) float32 in m, colour (180, 3) float32."""
+        """The scanner's readings: distance (180,) float32 in m, colour (180, 3) uint8 RGB."""
         ids = self._ids()
         origin = self.data.site_xpos[ids["scanner"]].copy()
         directions = scanner.ray_directions(self.robot_pose()[2])

@@ -88,7 +88,7 @@ def scan_points(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The hits of T scans in the robot frame.
 
-    distance (T, 180) m, colour (T, 180, 3) in [0, 1]; ray i at angle -pi + i*2pi/180, CCW from
+    distance (T, 180) m, colour (T, 180, 3) uint8 RGB; ray i at angle -pi + i*2pi/180, CCW from
     behind, index 90 straight ahead. Misses (reading the full range) are left out. Returns
     positions (H, 3) at scanner height, colours (H, 3) uint8 and hits per scan (T,).
     """
@@ -98,7 +98,7 @@ def scan_points(
     d = distance[hit]
     a = np.broadcast_to(angle, distance.shape)[hit]
     positions = np.column_stack([d * np.cos(a), d * np.sin(a), np.full(d.shape, C.SCANNER_HEIGHT)])
-    colours = np.round(np.clip(np.asarray(colour)[hit], 0.0, 1.0) * 255).astype(np.uint8)
+    colours = np.asarray(colour, dtype=np.uint8)[hit]
     return positions, colours, hit.sum(axis=1)
 
 

@@ -3,7 +3,8 @@
 Index convention, used everywhere: ray i points at angle ``-pi + i*2pi/180`` in the robot frame,
 so index 0 points backwards, index 90 straight ahead and indices run counter-clockwise seen from
 above. Every scan is ``distance (..., 180) float32`` in metres and ``colour (..., 180, 3)
-float32`` RGB in [0, 1]. A ray that hits nothing within 1.5 m reports exactly 1.5 m and grey.
+uint8`` RGB, 8 bits a channel as a camera reports it (`colour_to_float` gives [0, 1]). A ray that
+hits nothing within 1.5 m reports exactly 1.5 m and grey (128, 128, 128).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from marxbot_mj import constants as C
 
 RAY_ANGLES = -np.pi + np.arange(C.SCAN_RAYS) * (2 * np.pi / C.SCAN_RAYS)
 _COS, _SIN = np.cos(RAY_ANGLES), np.sin(RAY_ANGLES)
-_MISS_COLOUR = np.asarray(C.SCAN_MISS_COLOUR, dtype=np.float32)
+_MISS_COLOUR = np.asarray(C.SCAN_MISS_COLOUR)
 
 
 def ray_directions(yaw: np.ndarray | float) -> np.ndarray:
@@ -28,15 +29,68 @@ def ray_directions(yaw: np.ndarray | float) -> np.ndarray:
     return out
 
 
+def reach_radius(model: mujoco.MjModel) -> float:
+    """Radius about the world's z axis of a cylinder holding every geom a horizontal ray can hit
+    (all but planes, which such rays never meet): boxes by their corners, others by their
+    bounding spheres. Geom poses are the model's, so the geoms must be static."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).T.reshape(-1, 3)
+    reach = 0.0
+    for g in range(model.ngeom):
+        kind, centre = model.geom_type[g], data.geom_xpos[g]
+        if kind == mujoco.mjtGeom.mjGEOM_PLANE:
+            continue
+        if kind == mujoco.mjtGeom.mjGEOM_BOX:
+            points = centre + (corners * model.geom_size[g]) @ data.geom_xmat[g].reshape(3, 3).T
+            reach = max(reach, float(np.max(np.hypot(points[:, 0], points[:, 1]))))
+        else:
+            reach = max(reach, float(np.hypot(*centre[:2]) + model.geom_rbound[g]))
+    return reach
+
+
+def rays_in_reach(poses: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """(robot, ray) indices, (K,) each, of the rays of robots at `poses` (N, 3) that pass within
+    `reach` of the z axis closer than the scanner's range, so may hit something there; every
+    other ray misses. Each robot's rays form one window of ray indices about the bearing of the
+    axis, one ray spacing wider on each side than it need be, to stay clear of rounding."""
+    x, y, yaw = poses[:, 0], poses[:, 1], poses[:, 2]
+    spacing = 2 * np.pi / C.SCAN_RAYS
+    d = np.hypot(x, y)
+    half = np.arcsin(np.minimum(reach / np.maximum(d, 1e-12), 1.0)) / spacing + 1.0
+    centre = (np.arctan2(-y, -x) - yaw + np.pi) / spacing  # the axis's bearing, in ray indices
+    first = np.floor(centre - half).astype(np.int64)
+    count = np.minimum(np.floor(centre + half).astype(np.int64) - first + 1, C.SCAN_RAYS)
+    count[d <= reach] = C.SCAN_RAYS  # inside the cylinder: rays in every direction may hit
+    count[d - reach > C.SCAN_RANGE] = 0  # everything is out of range
+    robot = np.repeat(np.arange(len(poses)), count)
+    within = np.arange(len(robot)) - np.repeat(np.cumsum(count) - count, count)
+    return robot, (np.repeat(first, count) + within) % C.SCAN_RAYS
+
+
+def ray_directions_of(yaw: np.ndarray, robot: np.ndarray, ray: np.ndarray) -> np.ndarray:
+    """(K, 3) the directions `ray_directions(yaw)[robot, ray]`, computed for those rays only."""
+    c, s = np.cos(yaw)[robot], np.sin(yaw)[robot]
+    out = np.zeros((len(robot), 3))
+    np.subtract(c * _COS[ray], s * _SIN[ray], out=out[:, 0])
+    np.add(s * _COS[ray], c * _SIN[ray], out=out[:, 1])
+    return out
+
+
 def geom_colours(model: mujoco.MjModel) -> np.ndarray:
-    """(ngeom + 1, 3) float32 colour of every geom (its material's where it has one).
+    """(ngeom + 1, 3) uint8 colour of every geom (its material's where it has one).
 
     The extra last row is the miss colour, so geom id -1 indexes it directly.
     """
     rgb = model.geom_rgba[:, :3].copy()
     has_material = model.geom_matid >= 0
     rgb[has_material] = model.mat_rgba[model.geom_matid[has_material], :3]
-    return np.vstack([rgb, _MISS_COLOUR]).astype(np.float32)
+    return np.round(np.vstack([rgb, _MISS_COLOUR]) * 255).astype(np.uint8)
+
+
+def colour_to_float(colour: np.ndarray) -> np.ndarray:
+    """8-bit RGB -> float32 in [0, 1], the same values wherever it is done (dataset, policy)."""
+    return np.asarray(colour, dtype=np.float32) / np.float32(255)
 
 
 def scan_from_hits(

@@ -2,7 +2,7 @@
 
 `load(task, station=..., seed=...)` returns a dm_env Environment. Observations:
 
-* ``scan_distance`` (180,) float32, m; ``scan_colour`` (180, 3) float32, RGB (see scanner.py)
+* ``scan_distance`` (180,) float32, m; ``scan_colour`` (180, 3) uint8, RGB (see scanner.py)
 * ``goal`` (4,) float32: goal (x, y, cos yaw, sin yaw) in the station frame
 * ``privileged_robot_pose`` (3,) float64: the true (x, y, yaw), for the expert and for metrics
 
@@ -126,7 +126,7 @@ class DockingTask(base.Task):
     def observation_spec(self, physics: Physics) -> collections.OrderedDict:
         return collections.OrderedDict(
             scan_distance=specs.Array((C.SCAN_RAYS,), np.float32, "scan_distance"),
-            scan_colour=specs.Array((C.SCAN_RAYS, 3), np.float32, "scan_colour"),
+            scan_colour=specs.Array((C.SCAN_RAYS, 3), np.uint8, "scan_colour"),
             goal=specs.Array((4,), np.float32, "goal"),
             privileged_robot_pose=specs.Array((3,), np.float64, "privileged_robot_pose"),
         )

@@ -13,6 +13,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from marxbot_mj import constants as C
 from marxbot_mj import expert as expert_mod
 from marxbot_mj.expert import (
     Expert,
@@ -443,3 +444,29 @@ def test_bad_pose_shapes():
         polar_state(np.zeros((2, 3)), np.zeros((3, 3)))
     with pytest.raises(ValueError, match="finite"):
         polar_state(np.full((1, 3), math.nan), np.zeros(3))
+
+
+def _inside_grown_box(points: np.ndarray, margin: float) -> np.ndarray:
+    inside = np.zeros(points.shape[:-1], dtype=bool)
+    for x0, x1, y0, y1 in C.STATION_BOXES:
+        inside |= (
+            (points[..., 0] >= x0 - margin)
+            & (points[..., 0] <= x1 + margin)
+            & (points[..., 1] >= y0 - margin)
+            & (points[..., 1] <= y1 + margin)
+        )
+    return inside
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.05])
+def test_segment_blocked_agrees_with_sampling_the_segment(margin):
+    rng = np.random.default_rng(3)
+    start, end = rng.uniform(-0.8, 0.8, (2000, 2)), rng.uniform(-0.8, 0.8, (2000, 2))
+    end[::10, 0] = start[::10, 0]  # vertical and horizontal segments take the parallel branch
+    end[5::10, 1] = start[5::10, 1]
+    blocked = expert_mod.segment_blocked(start, end, margin)
+    fractions = np.linspace(0.0, 1.0, 4001)[None, :, None]
+    sampled = _inside_grown_box(start[:, None] + fractions * (end - start)[:, None], margin).any(1)
+    assert np.all(blocked[sampled])  # a sampled point inside a box: the segment is blocked
+    assert np.mean(blocked != sampled) < 0.005  # only corner grazes fall between the samples
+    assert 0.2 < blocked.mean() < 0.8

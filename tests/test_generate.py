@@ -48,7 +48,7 @@ def test_layout_is_readable_with_plain_zarr(small):
     assert len(ends) == RUNS and ends[-1] == summary["samples"]
     assert group["data/scan_distance"].shape == (ends[-1], 180)
     assert group["data/scan_colour"].shape == (ends[-1], 180, 3)
-    assert group["data/scan_colour"].dtype == np.float32
+    assert group["data/scan_colour"].dtype == np.uint8
     assert group.attrs["config"]["runs"] == RUNS
     assert len(group.attrs["model_hash"]) == 64
     assert set(group.attrs["versions"]) >= {"mujoco", "dm-control", "numpy"}
@@ -93,12 +93,15 @@ def test_splits_are_exact_counts_by_run(small):
     assert len(train) == lengths[ds.runs["split"] == 0].sum()
 
 
-def test_interrupted_generation_keeps_complete_runs_and_resumes(tmp_path, small, monkeypatch):
+@pytest.mark.parametrize("threads", [1, 2])
+def test_interrupted_generation_keeps_complete_runs_and_resumes(
+    tmp_path, small, monkeypatch, threads
+):
     out, _ = small
     partial = tmp_path / "partial"
     import marxbot_mj.generate as gen
 
-    monkeypatch.setattr(gen, "FLUSH_RUNS", 5)
+    monkeypatch.setattr(gen, "MIN_BLOCK_RUNS", 5)
     original = gen.BatchRunner.run
 
     def interrupted(self, *args, **kwargs):
@@ -109,7 +112,9 @@ def test_interrupted_generation_keeps_complete_runs_and_resumes(tmp_path, small,
 
     monkeypatch.setattr(gen.BatchRunner, "run", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        generate(GenerateConfig(runs=RUNS, seed=3), partial, threads=1, slots=7, progress=False)
+        generate(
+            GenerateConfig(runs=RUNS, seed=3), partial, threads=threads, slots=7, progress=False
+        )
     ds = Dataset.open(partial)
     assert 5 <= ds.num_runs < RUNS and not ds.complete
     reference = Dataset.open(out)
@@ -120,7 +125,7 @@ def test_interrupted_generation_keeps_complete_runs_and_resumes(tmp_path, small,
     assert np.array_equal(ds.runs["initial_pose"], reference.runs["initial_pose"][:n])
 
     monkeypatch.setattr(gen.BatchRunner, "run", original)
-    generate(GenerateConfig(runs=RUNS, seed=3), partial, threads=1, slots=7, progress=False)
+    generate(GenerateConfig(runs=RUNS, seed=3), partial, threads=threads, slots=7, progress=False)
     resumed = Dataset.open(partial)
     assert resumed.complete and resumed.num_runs == RUNS
     for key in STEP_KEYS:

@@ -272,7 +272,9 @@ def test_station_colours(models, station):
     for name, (_, poly_colour) in REFERENCE_STATION.items():
         geom = _id(model, OBJ.mjOBJ_GEOM, name)
         expected = MONO_COLOUR if station == "mono" else poly_colour
-        np.testing.assert_allclose(colours[geom], expected, atol=1e-6)
+        rgba = model.mat_rgba[model.geom_matid[geom]] if model.geom_matid[geom] >= 0 else None
+        np.testing.assert_allclose(rgba[:3], expected, atol=1e-6)  # the MJCF holds REFERENCE's
+        np.testing.assert_array_equal(colours[geom], np.round(np.array(expected) * 255))  # 8 bit
         assert model.geom_rgba[geom][3] == 1.0 or model.geom_matid[geom] >= 0
         if model.geom_matid[geom] >= 0:
             assert model.mat_rgba[model.geom_matid[geom]][3] == 1.0  # alpha 0 is unseen

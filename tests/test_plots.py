@@ -109,7 +109,7 @@ def write_synthetic(
         error = np.linalg.norm(pose[:, :2] - goal[:2], axis=1)
         columns = {
             "scan_distance": np.full((length, 180), C.SCAN_RANGE),
-            "scan_colour": np.full((length, 180, 3), 0.5),
+            "scan_colour": np.full((length, 180, 3), 128, dtype=np.uint8),
             "robot_pose": pose,
             "goal_pose": np.tile(goal, (length, 1)),
             "expert_command": np.full((length, 2), 0.1),

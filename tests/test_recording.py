@@ -76,8 +76,8 @@ def rerun_cli() -> str:
 
 def test_scan_points_are_in_the_robot_frame_and_skip_misses():
     distance = np.full((2, 180), C.SCAN_RANGE)
-    colour = np.full((2, 180, 3), 0.5)
-    distance[0, 90], colour[0, 90] = 1.0, (1.0, 0.0, 0.0)  # straight ahead, red
+    colour = np.full((2, 180, 3), 128, dtype=np.uint8)
+    distance[0, 90], colour[0, 90] = 1.0, (255, 0, 0)  # straight ahead, red
     distance[0, 0] = 0.5  # straight behind
     distance[0, 45] = 0.25  # angle -pi/2: to the right
     positions, colours, counts = scan_points(distance, colour)

@@ -21,16 +21,25 @@ from marxbot_mj import scanner
 
 N_RAYS = 180
 RANGE = 1.5
-GREY = np.array([0.5, 0.5, 0.5])
-MONO = (0.0, 0.5, 0.5)
+
+
+def _8bit(rgb):
+    """REFERENCE.md's colours in [0, 1] as the scanner reports them, 8 bits a channel."""
+    return np.round(np.asarray(rgb) * 255).astype(np.uint8)
+
+
+GREY = _8bit([0.5, 0.5, 0.5])
+MONO = _8bit([0.0, 0.5, 0.5])
 # REFERENCE.md: (x_min, x_max, y_min, y_max), polychrome colour
 BOXES = (
-    ((-0.17, 0.23, 0.10, 0.20), (0.839, 0.153, 0.157)),  # arm +y, red
-    ((-0.17, 0.23, -0.20, -0.10), (0.173, 0.627, 0.173)),  # arm -y, green
-    ((-0.17, -0.07, -0.10, 0.10), (1.0, 0.895, 0.201)),  # back wall, yellow
+    ((-0.17, 0.23, 0.10, 0.20), _8bit([0.839, 0.153, 0.157])),  # arm +y, red
+    ((-0.17, 0.23, -0.20, -0.10), _8bit([0.173, 0.627, 0.173])),  # arm -y, green
+    ((-0.17, -0.07, -0.10, 0.10), _8bit([1.0, 0.895, 0.201])),  # back wall, yellow
 )
-RED, GREEN, YELLOW = (np.array(colour) for _, colour in BOXES)
-ROBOT_COLOURS = ((0.85, 0.85, 0.88), (0.15, 0.15, 0.15), (0.4, 0.4, 0.4), (0.9, 0.2, 0.2))
+RED, GREEN, YELLOW = (colour for _, colour in BOXES)
+ROBOT_COLOURS = [
+    _8bit(c) for c in ((0.85, 0.85, 0.88), (0.15, 0.15, 0.15), (0.4, 0.4, 0.4), (0.9, 0.2, 0.2))
+]
 HYP = settings(max_examples=40, deadline=None, database=None)
 
 
@@ -89,7 +98,7 @@ def _check_against_reference(physics, station, pose):
     want_distance, want_colour, robust = expected_scan(*pose, station)
     assert robust.sum() > 150
     np.testing.assert_allclose(distance[robust], want_distance[robust], atol=2e-5)
-    np.testing.assert_allclose(colour[robust], want_colour[robust], atol=1e-6)
+    np.testing.assert_array_equal(colour[robust], want_colour[robust])
     return distance, colour
 
 
@@ -99,7 +108,7 @@ def _check_against_reference(physics, station, pose):
 def test_facing_the_back_wall_from_the_goal_line(physics, station):
     distance, colour = _check_against_reference(physics, station, (0.6898, 0.0, math.pi))
     assert distance[90] == pytest.approx(0.7598, abs=1e-5)  # back wall's front face, x = -0.07
-    np.testing.assert_allclose(colour[90], YELLOW if station == "poly" else MONO, atol=1e-6)
+    np.testing.assert_array_equal(colour[90], YELLOW if station == "poly" else MONO)
     # rays 89 and 91 are 2 degrees off the wall's normal
     assert distance[89] == pytest.approx(0.7598 / math.cos(math.radians(2)), abs=1e-5)
     assert distance[91] == pytest.approx(distance[89], abs=1e-6)
@@ -111,7 +120,7 @@ def test_facing_the_back_wall_from_the_goal_line(physics, station):
 def test_facing_away_from_the_station(physics, station):
     distance, colour = _check_against_reference(physics, station, (0.6898, 0.0, 0.0))
     assert distance[0] == pytest.approx(0.7598, abs=1e-5)  # index 0 looks backwards
-    np.testing.assert_allclose(colour[0], YELLOW if station == "poly" else MONO, atol=1e-6)
+    np.testing.assert_array_equal(colour[0], YELLOW if station == "poly" else MONO)
     front = slice(45, 136)  # the forward half-plane: nothing there
     np.testing.assert_array_equal(distance[front], RANGE)
     np.testing.assert_array_equal(colour[front], np.tile(GREY, (91, 1)))
@@ -120,7 +129,7 @@ def test_facing_away_from_the_station(physics, station):
 def test_beside_an_arm(physics, station):
     distance, colour = _check_against_reference(physics, station, (0.03, 0.45, 0.0))
     assert distance[45] == pytest.approx(0.25, abs=1e-5)  # ray 45 points right (-y): arm +y
-    np.testing.assert_allclose(colour[45], RED if station == "poly" else MONO, atol=1e-6)
+    np.testing.assert_array_equal(colour[45], RED if station == "poly" else MONO)
     np.testing.assert_array_equal(distance[91:180], RANGE)  # nothing on the left (+y) side
 
 
@@ -132,9 +141,9 @@ def test_inside_the_cavity(physics, station):
     assert distance[135] == pytest.approx(0.10, abs=1e-5)  # robot's left = world -y
     assert distance[0] == RANGE  # out through the opening
     if station == "poly":
-        np.testing.assert_allclose(colour[[90, 45, 135]], [YELLOW, RED, GREEN], atol=1e-6)
+        np.testing.assert_array_equal(colour[[90, 45, 135]], [YELLOW, RED, GREEN])
     else:
-        np.testing.assert_allclose(colour[[90, 45, 135]], [MONO] * 3, atol=1e-6)
+        np.testing.assert_array_equal(colour[[90, 45, 135]], [MONO] * 3)
 
 
 def test_far_away_everything_misses(physics, station):
@@ -142,7 +151,7 @@ def test_far_away_everything_misses(physics, station):
         physics.set_robot_pose(*pose)
         distance, colour = physics.scan()
         np.testing.assert_array_equal(distance, np.full(N_RAYS, RANGE, dtype=np.float32))
-        np.testing.assert_array_equal(colour, np.full((N_RAYS, 3), 0.5, dtype=np.float32))
+        np.testing.assert_array_equal(colour, np.tile(GREY, (N_RAYS, 1)))
 
 
 def test_hit_just_beyond_range_is_a_miss(physics, station):
@@ -224,7 +233,7 @@ def test_robot_never_sees_itself(poly_physics):
         # the scanner sits inside the chassis: a self-hit would read under 0.085 m
         assert distance.min() > C.ROBOT_RADIUS
         for robot_colour in ROBOT_COLOURS:
-            assert not np.any(np.all(np.isclose(colour, robot_colour, atol=1e-3), axis=1))
+            assert not np.any(np.all(colour == robot_colour, axis=1))
 
 
 def test_scan_dtypes_shapes_and_ranges(physics):
@@ -232,9 +241,8 @@ def test_scan_dtypes_shapes_and_ranges(physics):
         physics.set_robot_pose(*pose)
         distance, colour = physics.scan()
         assert distance.dtype == np.float32 and distance.shape == (N_RAYS,)
-        assert colour.dtype == np.float32 and colour.shape == (N_RAYS, 3)
+        assert colour.dtype == np.uint8 and colour.shape == (N_RAYS, 3)
         assert np.all(np.isfinite(distance)) and np.all((distance > 0) & (distance <= RANGE))
-        assert np.all((colour >= 0) & (colour <= 1))
 
 
 def test_scan_returns_fresh_arrays(poly_physics):
@@ -278,37 +286,74 @@ def test_geom_colours(poly_physics, mono_physics):
     for physics, station in ((poly_physics, "poly"), (mono_physics, "mono")):
         model = physics.model.ptr
         colours = scanner.geom_colours(model)
-        assert colours.shape == (model.ngeom + 1, 3) and colours.dtype == np.float32
+        assert colours.shape == (model.ngeom + 1, 3) and colours.dtype == np.uint8
         np.testing.assert_array_equal(colours[-1], GREY)
         chassis = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, C.CHASSIS_GEOM)
-        np.testing.assert_allclose(colours[chassis], model.geom_rgba[chassis, :3])  # no material
+        np.testing.assert_array_equal(colours[chassis], _8bit(model.geom_rgba[chassis, :3]))
         for (_, colour), name in zip(BOXES, C.STATION_GEOMS, strict=True):
             geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
-            np.testing.assert_allclose(
-                colours[geom], MONO if station == "mono" else colour, atol=1e-6
-            )
+            np.testing.assert_array_equal(colours[geom], MONO if station == "mono" else colour)
+
+
+def test_colour_to_float_inverts_the_8_bit_rounding():
+    values = np.arange(256, dtype=np.uint8)
+    floats = scanner.colour_to_float(values)
+    assert floats.dtype == np.float32 and floats[0] == 0.0 and floats[-1] == 1.0
+    np.testing.assert_array_equal(_8bit(floats), values)
 
 
 def test_scan_from_hits_clips_to_range():
-    colours = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0.5]], dtype=np.float32)
+    colours = _8bit([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0.5]])
     distance = np.array([0.3, 1.55, 2.0, 1.4999, -1.0, 0.7])
     geom_id = np.array([0, 0, 1, 2, -1, -1], dtype=np.int32)
     given_distance, given_ids = distance.copy(), geom_id.copy()
     out_distance, out_colour = scanner.scan_from_hits(distance, geom_id, colours)
-    assert out_distance.dtype == np.float32 and out_colour.dtype == np.float32
+    assert out_distance.dtype == np.float32 and out_colour.dtype == np.uint8
     assert out_distance.shape == (6,) and out_colour.shape == (6, 3)
     np.testing.assert_allclose(out_distance, [0.3, 1.5, 1.5, 1.4999, 1.5, 1.5], atol=1e-7)
     np.testing.assert_array_equal(out_distance[[1, 2, 4, 5]], np.float32(1.5))
-    np.testing.assert_array_equal(out_colour, [[1, 0, 0], GREY, GREY, [0, 0, 1], GREY, GREY])
+    red, blue = _8bit([1, 0, 0]), _8bit([0, 0, 1])
+    np.testing.assert_array_equal(out_colour, [red, GREY, GREY, blue, GREY, GREY])
     np.testing.assert_array_equal(distance, given_distance)  # inputs untouched
     np.testing.assert_array_equal(geom_id, given_ids)
 
 
 def test_scan_from_hits_batched():
-    colours = np.array([[1, 0, 0], [0.5, 0.5, 0.5]], dtype=np.float32)
+    colours = _8bit([[1, 0, 0], [0.5, 0.5, 0.5]])
     distance = np.array([[0.4, 1.6], [-1.0, 1.2]])
     geom_id = np.array([[0, 0], [-1, 0]], dtype=np.int32)
     out_distance, out_colour = scanner.scan_from_hits(distance, geom_id, colours)
     assert out_distance.shape == (2, 2) and out_colour.shape == (2, 2, 3)
     np.testing.assert_allclose(out_distance, [[0.4, 1.5], [1.5, 1.2]], atol=1e-7)
-    np.testing.assert_array_equal(out_colour[:, :, 0], [[1, 0.5], [0.5, 1]])
+    np.testing.assert_array_equal(out_colour[:, :, 0], [[255, 128], [128, 255]])
+
+
+def test_rays_out_of_reach_miss(poly_physics):
+    """Every ray `rays_in_reach` leaves out reads a miss when cast."""
+    reach = scanner.reach_radius(poly_physics.model.ptr)
+    assert reach == pytest.approx(C.STATION_BOUNDING_RADIUS, abs=1e-4)  # the arms' front corners
+    rng = np.random.default_rng(8)
+    kept = 0
+    for _ in range(300):
+        while True:
+            x, y = rng.uniform(-2.2, 2.2), rng.uniform(-2.2, 2.2)
+            if _clear_of_station(x, y):
+                break
+        pose = np.array([[x, y, rng.uniform(-math.pi, math.pi)]])
+        poly_physics.set_robot_pose(*pose[0])
+        distance, _ = poly_physics.scan()
+        near = np.zeros(N_RAYS, dtype=bool)
+        robot, ray = scanner.rays_in_reach(pose, reach)
+        near[ray] = True
+        assert np.all(robot == 0) and len(np.unique(ray)) == len(ray)
+        assert np.all(distance[~near] == RANGE)
+        kept += int(near.sum())
+    assert kept < 0.3 * 300 * N_RAYS  # the test does leave most rays out
+
+
+def test_directions_of_some_rays_are_those_of_all():
+    yaw = np.array([0.3, -2.0, 3.1])
+    robot, ray = np.array([0, 0, 2, 1, 2]), np.array([5, 179, 0, 90, 90])
+    np.testing.assert_array_equal(
+        scanner.ray_directions_of(yaw, robot, ray), scanner.ray_directions(yaw)[robot, ray]
+    )

@@ -20,7 +20,7 @@ BOXES = ((-0.17, 0.23, 0.10, 0.20), (-0.17, 0.23, -0.20, -0.10), (-0.17, -0.07, 
 ROBOT_RADIUS = 0.085
 OBSERVATIONS = {
     "scan_distance": ((180,), np.float32),
-    "scan_colour": ((180, 3), np.float32),
+    "scan_colour": ((180, 3), np.uint8),
     "goal": ((4,), np.float32),
     "privileged_robot_pose": ((3,), np.float64),
 }
@@ -119,7 +119,6 @@ def test_observations_over_an_episode(task):
             assert value.shape == OBSERVATIONS[key][0] and value.dtype == OBSERVATIONS[key][1]
             assert np.all(np.isfinite(value)), key
         obs = timestep.observation
-        assert np.all((obs["scan_colour"] >= 0) & (obs["scan_colour"] <= 1))
         assert np.all((obs["scan_distance"] > 0) & (obs["scan_distance"] <= 1.5))
         if timestep.last():
             break

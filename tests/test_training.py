@@ -54,7 +54,8 @@ def test_splits_hold_inputs_and_targets(dataset):
     steps = dataset.steps("train", ["scan_distance", "scan_colour", "applied_command"])
     # channels R, G, B, distance in scan index order
     np.testing.assert_array_equal(train_split.scan[..., 3].numpy(), steps["scan_distance"])
-    np.testing.assert_array_equal(train_split.scan[..., :3].numpy(), steps["scan_colour"])
+    rgb = steps["scan_colour"].astype(np.float32) / np.float32(255)  # uint8 -> [0, 1]
+    np.testing.assert_array_equal(train_split.scan[..., :3].numpy(), rgb)
     np.testing.assert_array_equal(train_split.target.numpy(), steps["applied_command"])
     raw = load_splits(dataset, goal=True, target="expert_command")["train"]
     assert raw.goal.shape == (224, 4)
@@ -243,7 +244,8 @@ def test_policy_drives_from_a_checkpoint(tmp_path):
     assert speeds.shape == (5, 2) and speeds.dtype == np.float64
     assert np.all(np.abs(speeds) <= 0.30)
     model = load_model(path)
-    scan = torch.from_numpy(np.concatenate([obs.scan_colour, obs.scan_distance[..., None]], -1))
+    colour = obs.scan_colour.astype(np.float32) / np.float32(255)  # channels R, G, B in [0, 1]
+    scan = torch.from_numpy(np.concatenate([colour, obs.scan_distance[..., None]], -1))
     with torch.no_grad():
         expected = model(scan.transpose(1, 2), torch.from_numpy(obs.goal)).clamp(-0.3, 0.3)
     np.testing.assert_allclose(speeds, expected.double().numpy(), rtol=1e-6)

@@ -97,6 +97,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     gen = bench.add_parser("generate", help="dataset generation vs bare batched physics")
     gen.add_argument("--runs", type=positive_int, default=2000)
     gen.add_argument("--threads", type=non_negative_int, default=0)
+    gen.add_argument("--repeat", type=positive_int, default=3, help="rounds; the median is kept")
     gen.add_argument("--json", default=None)
     gen.set_defaults(func=_bench_generate)
     train = bench.add_parser("train", help="training samples/s and FLOP/s vs matmul FLOP/s")
@@ -121,7 +122,7 @@ def _bench_physics(args: argparse.Namespace) -> int:
 def _bench_generate(args: argparse.Namespace) -> int:
     from marxbot_mj.bench import bench_generate
 
-    _write_json(args.json, bench_generate(runs=args.runs, threads=args.threads))
+    _write_json(args.json, bench_generate(runs=args.runs, threads=args.threads, repeat=args.repeat))
     return 0
 
 

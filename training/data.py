@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from marxbot_mj.dataset import SPLITS, Dataset, DatasetError
+from marxbot_mj.scanner import colour_to_float
 
 TARGETS = ("applied_command", "expert_command")  # applied: the clamped speeds sent to the motors
 GOAL_TASKS = ("ring_goal",)  # tasks whose goal varies between runs: the network must see it
@@ -68,9 +69,12 @@ class SplitData(torch.utils.data.Dataset):
 
 
 def scan_features(scan_distance: np.ndarray, scan_colour: np.ndarray) -> np.ndarray:
-    """(N, 180) metres and (N, 180, 3) RGB -> (N, 180, 4) float32, channels R, G, B, distance."""
+    """(N, 180) metres and (N, 180, 3) uint8 RGB -> (N, 180, 4) float32, channels R, G, B in
+    [0, 1] and distance."""
+    if np.asarray(scan_colour).dtype != np.uint8:
+        raise TypeError(f"scan_colour must be uint8 RGB, got {np.asarray(scan_colour).dtype}")
     distance = np.asarray(scan_distance, dtype=np.float32)[..., None]
-    return np.concatenate([np.asarray(scan_colour, dtype=np.float32), distance], axis=-1)
+    return np.concatenate([colour_to_float(scan_colour), distance], axis=-1)
 
 
 def goal_features(goal_pose: np.ndarray) -> np.ndarray:
@@ -162,8 +166,8 @@ def write_synthetic_dataset(
     gap = np.angle(np.exp(1j * (angles[None, :] - bearing[:, None])))
     bump = np.exp(-0.5 * (gap / 0.12) ** 2)
     scan_distance = (SCAN_RANGE - (SCAN_RANGE - distance[:, None]) * bump).astype(np.float32)
-    colour = np.full((n, SCAN_RAYS, 3), 0.5, dtype=np.float32)
-    colour += (bump[..., None] * (np.array([0.839, 0.153, 0.157]) - 0.5)).astype(np.float32)
+    red = bump[..., None] * (np.array([0.839, 0.153, 0.157]) - 0.5)
+    colour = np.round((0.5 + red) * 255).astype(np.uint8)
     goal_run = np.zeros((runs, 3))
     if task == "ring_goal":
         goal_run = np.stack(

@@ -15,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from marxbot_mj.dataset import VERSION as DATASET_VERSION
 from marxbot_mj.dataset import Dataset, DatasetError
 from marxbot_mj.generate import GenerateConfig, generate
 from training.argtypes import non_negative_int, positive_int
@@ -25,8 +26,10 @@ DEFAULT_DATA = Path("logs/datasets")
 
 
 def dataset_dir(config: GenerateConfig, root: Path) -> Path:
-    """Cache folder named by the config's content: presets with the same data share it."""
-    digest = hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:10]
+    """Cache folder named by the config's content and the dataset format: presets with the
+    same data share it, and a dataset of an older format is never picked up."""
+    key = {**config.to_dict(), "format_version": DATASET_VERSION}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     return root / f"{config.task}-{config.station}-{config.runs}runs-seed{config.seed}-{digest}"
 
 

@@ -215,7 +215,7 @@ class BatchRunner:
             _drive(
                 lane,
                 self.config,
-                self.expert_config,
+                Expert(self.expert_config),
                 runs,
                 initial_poses,
                 goal_poses,
@@ -278,7 +278,7 @@ def _interleave(drives, stop: threading.Event, tick: Callable[[], Any]):
 def _drive(
     lane: Lane,
     cfg: RunnerConfig,
-    expert_config: ExpertConfig,
+    expert: Expert,
     runs: np.ndarray,
     initial_poses: np.ndarray,
     goal_poses: np.ndarray,
@@ -291,7 +291,6 @@ def _drive(
     """The continuous-batching loop of one lane over `runs` (indices into the pose arrays)."""
     T = cfg.max_steps
     n = min(lane.capacity, len(runs))
-    expert = Expert(expert_config)
     expert.reset(n)
     if policy is not None:
         policy.reset(n)

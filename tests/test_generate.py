@@ -206,3 +206,15 @@ def test_opening_something_that_is_not_a_dataset(tmp_path):
     zarr.open_group(tmp_path / "dataset.zarr", mode="w")
     with pytest.raises(DatasetError, match="not a marxbot-mj dataset"):
         Dataset.open(tmp_path)
+
+
+def test_a_dataset_of_an_older_format_is_refused_with_the_fix(tmp_path):
+    out = tmp_path / "old"
+    generate(GenerateConfig(runs=2, seed=2), out, progress=False)
+    zarr.open_group(out / "dataset.zarr", mode="r+").attrs["version"] = 1
+    with pytest.raises(DatasetError, match=r"version 1 dataset.*generate it again"):
+        Dataset.open(out)
+    with pytest.raises(DatasetError, match="version 1"):  # resuming would mix two formats
+        generate(GenerateConfig(runs=2, seed=2), out, progress=False)
+    generate(GenerateConfig(runs=2, seed=2), out, overwrite=True, progress=False)
+    assert Dataset.open(out).complete

@@ -328,7 +328,8 @@ for station in ("mono", "poly"):
 
 def test_compiles_from_an_installed_copy(tmp_path, models):
     """Lay the packages out as a wheel install would (pyproject's package-data: *.py in
-    every package, *.xml and README.md in mjcf) away from the source tree, and load from it."""
+    every package, *.xml and README.md in mjcf, installed as marxbot_mj/mjcf) away from the
+    source tree, and load from it."""
     source = Path(model_mod.__file__).resolve().parent.parent
     site = tmp_path / "site-packages"
     shutil.copytree(
@@ -336,10 +337,11 @@ def test_compiles_from_an_installed_copy(tmp_path, models):
         site / "marxbot_mj",
         ignore=shutil.ignore_patterns("__pycache__", "*.pyc"),
     )
-    (site / "mjcf").mkdir()
+    installed_mjcf = site / "marxbot_mj" / "mjcf"
+    installed_mjcf.mkdir()
     for pattern in ("*.py", "*.xml", "README.md"):
         for path in (source / "mjcf").glob(pattern):
-            shutil.copy2(path, site / "mjcf" / path.name)
+            shutil.copy2(path, installed_mjcf / path.name)
     env = {**os.environ, "PYTHONPATH": str(site)}
     result = subprocess.run(
         [sys.executable, "-c", _INSTALLED_SCRIPT, str(site)],

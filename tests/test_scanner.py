@@ -92,6 +92,14 @@ def _clear_of_station(x, y, margin=0.001):
     return True
 
 
+def _clear_position(rng, x_range, y_range):
+    """A random (x, y) in the box where the robot clears the station."""
+    while True:
+        x, y = rng.uniform(*x_range), rng.uniform(*y_range)
+        if _clear_of_station(x, y):
+            return x, y
+
+
 def _check_against_reference(physics, station, pose):
     physics.set_robot_pose(*pose)
     distance, colour = physics.scan()
@@ -200,10 +208,7 @@ def test_scan_agrees_with_rangefinder_sensors(physics, station):
     rangefinder = [physics.model.name2id(f"scan_{i:03d}", "sensor") for i in range(N_RAYS)]
     compared = 0
     for _ in range(200):
-        while True:
-            x, y = rng.uniform(-1.5, 1.8), rng.uniform(-1.6, 1.6)
-            if _clear_of_station(x, y):
-                break
+        x, y = _clear_position(rng, (-1.5, 1.8), (-1.6, 1.6))
         physics.set_robot_pose(x, y, rng.uniform(-math.pi, math.pi))
         physics.forward()
         sensed = physics.data.sensordata[physics.model.sensor_adr[rangefinder]].copy()
@@ -224,10 +229,7 @@ def test_scan_agrees_with_rangefinder_sensors(physics, station):
 def test_robot_never_sees_itself(poly_physics):
     rng = np.random.default_rng(5)
     for _ in range(50):
-        while True:
-            x, y = rng.uniform(-1.2, 1.2), rng.uniform(-1.2, 1.2)
-            if _clear_of_station(x, y):
-                break
+        x, y = _clear_position(rng, (-1.2, 1.2), (-1.2, 1.2))
         poly_physics.set_robot_pose(x, y, rng.uniform(-math.pi, math.pi))
         distance, colour = poly_physics.scan()
         # the scanner sits inside the chassis: a self-hit would read under 0.085 m
@@ -335,10 +337,7 @@ def test_rays_out_of_reach_miss(poly_physics):
     rng = np.random.default_rng(8)
     kept = 0
     for _ in range(300):
-        while True:
-            x, y = rng.uniform(-2.2, 2.2), rng.uniform(-2.2, 2.2)
-            if _clear_of_station(x, y):
-                break
+        x, y = _clear_position(rng, (-2.2, 2.2), (-2.2, 2.2))
         pose = np.array([[x, y, rng.uniform(-math.pi, math.pi)]])
         poly_physics.set_robot_pose(*pose[0])
         distance, _ = poly_physics.scan()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -159,6 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Nothing here renders: without this, dm_control probes GLFW and warns that DISPLAY is unset.
+    os.environ.setdefault("MUJOCO_GL", "disable")
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -52,8 +52,13 @@ def test_generate_refuses_a_folder_holding_something_else(tmp_path, capsys):
 
 def test_generate_writes_a_dataset_and_its_summary(tmp_path, capsys):
     out = tmp_path / "data"
-    argv = ["generate", "--runs", "4", "--seed", "3", "--out", str(out), "--no-figures"]
-    assert main(argv) == 0
+
+    def generate(seed, *extra):
+        return main(
+            [*f"generate --runs 4 --seed {seed} --no-figures --out".split(), str(out), *extra]
+        )
+
+    assert generate(3) == 0
     printed = capsys.readouterr().out
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs"] == 4 and f"4 runs, {summary['samples']} samples" in printed
@@ -65,14 +70,14 @@ def test_generate_writes_a_dataset_and_its_summary(tmp_path, capsys):
 
     # another config into the same folder: refused, the dataset kept; --overwrite replaces it
     before = (out / "summary.json").read_bytes()
-    assert main([*argv[:-3], "--seed", "4", "--out", str(out), "--no-figures"]) == 2
+    assert generate(4) == 2
     assert "--overwrite" in capsys.readouterr().err
     assert (out / "summary.json").read_bytes() == before
-    assert main([*argv[:-3], "--seed", "4", "--out", str(out), "--no-figures", "--overwrite"]) == 0
+    assert generate(4, "--overwrite") == 0
     assert json.loads((out / "summary.json").read_text())["runs"] == 4
 
 
-def test_the_command_line_needs_no_display(tmp_path):
+def test_the_command_line_needs_no_display():
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
     result = subprocess.run(
         [sys.executable, "-m", "training.cli", "bench", "generate", "--help"],

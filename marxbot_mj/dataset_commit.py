@@ -250,10 +250,11 @@ def write_record(store: Path, record: CommitRecord) -> None:
 
 def write_atomic(path: Path, data: bytes) -> None:
     """Write a temporary file beside `path`, flush and fsync it, `os.replace` it onto `path`,
-    then fsync the folder so the rename itself is on disk."""
+    then fsync the folder so the rename itself is on disk. (Datasets' records and checkpoints.)"""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, temporary = tempfile.mkstemp(prefix=f"{path.name}.", suffix=".partial", dir=path.parent)
     try:
+        os.fchmod(fd, 0o644)  # as a plain file would be, not mkstemp's owner-only 0600
         with os.fdopen(fd, "wb") as file:
             file.write(data)
             file.flush()

@@ -151,6 +151,7 @@ def test_a_released_controller_is_small_loads_and_rebuilds_from_its_card(
     released = load_checkpoint(folder)
     assert not released.last and released.optimizer is None  # the best weights alone
     assert folder.joinpath("checkpoint.safetensors").stat().st_size < 5_000_000
+    assert folder.joinpath("checkpoint.safetensors").stat().st_mode & 0o777 == 0o644  # readable
     card = (folder / "README.md").read_text()
     assert "# tiny baseline" in card and "docking (2 cm, 5°)" in card
     assert "marxbot-mj generate --task fixed_goal --station mono --runs 12" in card

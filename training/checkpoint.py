@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +28,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save as safetensors_save
 
+from marxbot_mj.dataset_commit import write_atomic
 from training.config import ModelConfig
 from training.models import ScanNet, build_model
 
@@ -104,17 +103,7 @@ def save_checkpoint(
     text = json.dumps(info, default=str)
     metadata = {"info": text, "sha256": _digest(tensors, text)}
     blob = safetensors_save(tensors, metadata=metadata)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as file:
-            file.write(blob)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(tmp, path)  # atomic: readers see the old file or the new one, never a mix
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    write_atomic(path, blob)  # readers see the old file or the new one, never a mix
     return path
 
 

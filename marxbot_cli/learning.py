@@ -76,6 +76,11 @@ class ReleaseCommand:
     eval: Path = field(metadata={"help": "its evaluation folder (marxbot-mj evaluate --out)"})
     out: Path = field(metadata={"help": "the released controller's folder, e.g. models/NAME"})
     name: str = field(metadata={"help": "the controller's name, for its model card"})
+    seed_evals: str = field(
+        default="",
+        metadata={"help": "comma-separated evaluation folders of the same recipe's other "
+                  "training seeds, on the same starts: the card adds mean and spread over all"},
+    )  # fmt: skip
 
 
 def add(name: str, parser: argparse.ArgumentParser) -> None:
@@ -175,8 +180,9 @@ def _release(command: ReleaseCommand) -> int:
             ]
         )
     )
+    others = [Path(p) / "metrics.json" for p in command.seed_evals.split(",") if p]
     out = release(command.train, command.eval / "metrics.json", command.out, name=command.name,
-                  reproduce=build)  # fmt: skip
+                  reproduce=build, seed_metrics=others)  # fmt: skip
     size = (out / "checkpoint.safetensors").stat().st_size / 1e6
     print(f"released {command.name} to {out}/ ({size:.1f} MB)")
     return 0

@@ -162,3 +162,27 @@ def test_a_released_controller_is_small_loads_and_rebuilds_from_its_card(
     (folder / "notes.txt").write_text("mine")
     assert main([*argv, "--out", str(folder), "--name", "x"]) == 2
     assert "holds other files" in capsys.readouterr().err
+
+
+def test_a_release_card_gives_the_mean_and_spread_over_the_training_seeds(
+    tiny_model, evaluated, tmp_path, capsys
+):
+    from marxbot_cli.main import main
+
+    out, metrics = evaluated
+    other = tmp_path / "seed1"
+    other.mkdir()
+    second = json.loads(json.dumps(metrics))
+    second["learned"]["success_docking"] = metrics["learned"]["success_docking"] + 0.5
+    (other / "metrics.json").write_text(json.dumps(second))
+    folder = tmp_path / "models" / "tiny"
+    argv = ["release", "--train", str(tiny_model.parent), "--eval", str(out), "--out", str(folder)]
+    assert main([*argv, "--name", "tiny", "--seed-evals", str(other)]) == 0
+    card = (folder / "README.md").read_text()
+    low = 100 * metrics["learned"]["success_docking"]
+    assert "Over 2 training seeds" in card
+    assert f"| docking (2 cm, 5°) | {low + 25:.1f} ({low:.1f} – {low + 50:.1f}) % |" in card
+    second["config"]["seed"] += 1  # other starts: not comparable
+    (other / "metrics.json").write_text(json.dumps(second))
+    assert main([*argv, "--name", "tiny", "--seed-evals", str(other)]) == 2
+    assert "different starts" in capsys.readouterr().err

@@ -27,9 +27,12 @@ def release(
     name: str,
     reproduce: list[str],
     notes: list[str] | None = None,
+    seed_metrics: list[Path] | None = None,
 ) -> Path:
     """Write `out/checkpoint.safetensors` (the best weights of `run`) and `out/README.md`, the
-    model card with the closed-loop `metrics` (an evaluation's metrics.json); returns `out`."""
+    model card with the closed-loop `metrics` (an evaluation's metrics.json) and, given the
+    evaluations of the same recipe's other training seeds (`seed_metrics`), the mean and spread
+    over all of them; returns `out`."""
     out = Path(out)
     ours = (FILE_NAME, "README.md", "metrics.json")
     if out.exists() and any(p.name not in ours for p in out.iterdir()):
@@ -38,6 +41,7 @@ def release(
         )
     checkpoint = load_checkpoint(run)
     found = json.loads(Path(metrics).read_text())
+    seeds = _seed_table([Path(metrics), *seed_metrics]) if seed_metrics else ""  # checked first
     history = checkpoint.info.get("history", [])
     info = {k: checkpoint.info[k] for k in KEEP_INFO if k in checkpoint.info}
     info["history"] = [{k: h[k] for k in ("epoch", "val_loss") if k in h} for h in history]
@@ -45,6 +49,8 @@ def release(
     save_checkpoint(out / FILE_NAME, info, checkpoint.model)
     (out / "metrics.json").write_text(json.dumps(found, indent=2) + "\n")
     card = _card(name, out, checkpoint.info, found, reproduce, notes or [])
+    if seeds:
+        card = card.replace("\n## Data and training", seeds + "\n## Data and training", 1)
     (out / "README.md").write_text(card)
     return out
 
@@ -115,6 +121,40 @@ def _card(
         "",
     ]
     return "\n".join(lines)
+
+
+def _seed_table(metrics_files: list[Path]) -> str:
+    """The headline metrics as mean (min – max) over the training seeds' evaluations."""
+    stats = summary(metrics_files)
+    seeds = [json.loads(Path(p).read_text()) for p in metrics_files]
+    starts = {(m["config"]["seed"], m["learned"]["runs"]) for m in seeds}
+    if len(starts) > 1:
+        raise ValueError(f"the seeds' evaluations used different starts {sorted(starts)}: "
+                         "evaluate every seed with the same --runs and --seed")  # fmt: skip
+
+    def fmt(key: str, scale: float, unit: str, digits: int) -> str:
+        s = stats[key]
+        return f"{s['mean'] * scale:.{digits}f} ({s['min'] * scale:.{digits}f} – " \
+               f"{s['max'] * scale:.{digits}f}){unit}"  # fmt: skip
+
+    rows = [
+        ("docking (2 cm, 5°)", fmt("success_docking", 100, " %", 1)),
+        ("strict (1 mm, 0.5°)", fmt("success_strict", 100, " %", 1)),
+        ("final position error, median", fmt("final_position_error_median_m", 1000, " mm", 1)),
+        ("final position error, p90", fmt("final_position_error_p90_m", 1000, " mm", 1)),
+        ("final heading error, median",
+         fmt("final_heading_error_median_rad", 180 / math.pi, "°", 2)),
+        ("touched the station", fmt("station_contact_fraction", 100, " %", 2)),
+    ]  # fmt: skip
+    return "\n".join([
+        f"Over {len(metrics_files)} training seeds of the same recipe (this one and "
+        f"{len(metrics_files) - 1} others), the same starts: mean (min – max).",
+        "",
+        "| metric | over the seeds |",
+        "|---|---|",
+        *[f"| {k} | {v} |" for k, v in rows],
+        "",
+    ])  # fmt: skip
 
 
 def _runs(data: dict) -> str:

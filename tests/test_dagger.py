@@ -93,3 +93,12 @@ def test_dagger_rounds_aggregate_label_and_resume(tmp_path, monkeypatch):
     assert [r["success_docking"] for r in again["rounds"]] == [r["success_docking"] for r in rounds]
     with pytest.raises(ValueError, match="another config"):
         run_dagger(DaggerConfig(rounds=2, data_runs=12), out, log=lambda *_: None)
+
+
+def test_dagger_presets_relabel_with_an_expert_whose_command_depends_on_the_state_alone():
+    from training.experiments import PRESETS
+
+    for name in ("dagger-poly", "dagger-mono"):
+        trainings = PRESETS[name].trainings
+        assert trainings and all(t.dagger_rounds > 0 for t in trainings)
+        assert {t.episode.expert for t in trainings} == {"steady"}  # no back-off memory

@@ -15,7 +15,6 @@ from typing import Any
 
 from marxbot_mj.dataset import VERSION as DATASET_VERSION
 from marxbot_mj.dataset import Dataset, DatasetError
-from marxbot_mj.episode import EpisodeConfig
 from marxbot_mj.generate import generate
 from marxbot_mj.runs import GenerateConfig
 from training.experiments import DEFAULT_DATA, Preset, Training
@@ -95,7 +94,7 @@ def train_one(training: Training, preset: Preset, data: Path, out: Path, timer: 
     if not training.dagger_rounds:
         return timer.run(f"train {training.name}", train, config, data, out)
     dagger = DaggerConfig(
-        episode=EpisodeConfig(task=training.task, station=training.station),
+        episode=training.episode,
         train=config,
         data_runs=preset.data_runs,
         rounds=training.dagger_rounds,
@@ -144,9 +143,7 @@ def run_experiment(
     results = []
     for training in preset.trainings:
         print(f"== {preset.name}: {training.name} ==")
-        data_config = GenerateConfig(
-            EpisodeConfig(task=training.task, station=training.station), runs=preset.data_runs
-        )
+        data_config = GenerateConfig(training.episode, runs=preset.data_runs)
         data = prepare_data(data_config, data_root, timer, threads)
         checkpoint = train_one(training, preset, data, out / training.name / "train", timer)
         metrics = evaluate_one(

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from marxbot_mj.episode import DEFAULT_EXPERT, EpisodeConfig
+
 DEFAULT_OUT = Path("logs/experiments")
 DEFAULT_DATA = Path("logs/datasets")
 
@@ -35,10 +37,15 @@ class Training:
     paper_key: str | None = None  # row of PAPER_R2 it reproduces
     seed: int = 0  # training seed (weights, dropout, shuffling)
     dagger_rounds: int = 0  # > 0: DAgger rounds after round 0 (training.dagger)
+    expert: str = DEFAULT_EXPERT  # who demonstrates (and, in DAgger, relabels)
 
     @property
     def goal_conditioned(self) -> bool:
         return self.task == "ring_goal"
+
+    @property
+    def episode(self) -> EpisodeConfig:
+        return EpisodeConfig(task=self.task, station=self.station, expert=self.expert)
 
 
 @dataclass(frozen=True)
@@ -129,13 +136,13 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "dagger-poly",
-            "DAgger, polychrome: three rounds after the expert's data, three seeds",
-            _seeds("dagger-poly", station="poly", dagger_rounds=3),
+            "DAgger, polychrome: three rounds after the 'steady' expert's data, three seeds",
+            _seeds("dagger-poly", station="poly", dagger_rounds=3, expert="steady"),
         ),
         Preset(
             "dagger-mono",
-            "DAgger, monochrome: three rounds after the expert's data, three seeds",
-            _seeds("dagger-mono", station="mono", dagger_rounds=3),
+            "DAgger, monochrome: three rounds after the 'steady' expert's data, three seeds",
+            _seeds("dagger-mono", station="mono", dagger_rounds=3, expert="steady"),
         ),
         Preset(
             "task2-poly",

@@ -76,6 +76,7 @@ def bench_train_to_quality(
             ),
             None,
         )
+
         def first(key: str, value: float, history=history) -> float | None:
             hit = next((h for h in history if h[f"val_r2_original_{key}"] >= value), None)
             return None if hit is None else round(hit["wall_s"], 1)

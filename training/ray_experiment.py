@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from marxbot_mj.episode import EpisodeConfig
 from marxbot_mj.runs import GenerateConfig
 from marxbot_mj.scale import (
     ScaleError,
@@ -131,9 +130,7 @@ def run_experiment_on_ray(
         check_task_cpus(ray, cpus)
         data: dict[str, Path] = {}
         for training in preset.trainings:
-            config = GenerateConfig(
-                EpisodeConfig(task=training.task, station=training.station), runs=preset.data_runs
-            )
+            config = GenerateConfig(training.episode, runs=preset.data_runs)
             path = dataset_dir(config, data_root)
             if not _complete(path):
                 print(f"dataset {path.name}: generating {config.runs} expert runs on Ray")

@@ -50,7 +50,7 @@ def release(
     (out / "metrics.json").write_text(json.dumps(found, indent=2) + "\n")
     card = _card(name, out, checkpoint.info, found, reproduce, notes or [])
     if seeds:
-        card = card.replace("\n## Data and training", seeds + "\n## Data and training", 1)
+        card = card.replace("\n\n## Data and training", f"\n\n{seeds}\n## Data and training", 1)
     (out / "README.md").write_text(card)
     return out
 

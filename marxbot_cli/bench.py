@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from marxbot_cli.options import HelpFormatter, add_options, build_or_exit
-from marxbot_mj.episode import EXPERTS
+from marxbot_mj.episode import DEFAULT_EXPERT, EXPERTS
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,11 @@ class QualityBench:
         default=15.0, metadata={"help": "give a network up after this many minutes"}
     )
     data_runs: int = field(default=2000, metadata={"help": "expert runs in each dataset"})
+    expert: str = field(
+        default=DEFAULT_EXPERT,
+        metadata={"help": "who demonstrates: 'paper' gives the labels the paper's R² was "
+                  "measured on", "choices": EXPERTS},
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -159,6 +164,7 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             recipe=config.recipe,
             max_minutes=config.max_minutes,
             data_runs=config.data_runs,
+            expert=config.expert,
         )
     if output.json:
         output.json.parent.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,7 @@
 
 import pytest
 
+from marxbot_mj.dataset import Dataset
 from training.quality_bench import ROWS, bench_train_to_quality
 
 
@@ -18,9 +19,13 @@ def test_the_rows_are_the_papers_four():
 def test_a_tiny_benchmark_reports_every_row_it_was_asked_for(tmp_path):
     said = []
     result = bench_train_to_quality(
-        rows=["baseline"], max_minutes=0.001, data_runs=12, data_root=tmp_path, log=said.append
-    )
+        rows=["baseline"], max_minutes=0.001, data_runs=12, data_root=tmp_path, log=said.append,
+        expert="paper",
+    )  # fmt: skip
     [entry] = result["networks"]
+    assert result["expert"] == "paper"
+    [folder] = [p.parent for p in tmp_path.glob("*/summary.json")]  # the dataset it trained on
+    assert Dataset.open(folder).config["expert"] == "paper"
     assert entry["network"] == "baseline" and entry["paper_r2_original"] == [0.997, 0.538]
     assert entry["epochs_run"] == 1  # stopped at the deadline after its first epoch
     assert entry["seconds_to_paper_r2"] is None or entry["seconds_to_paper_r2"] > 0

@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from marxbot_mj.episode import EpisodeConfig
+from marxbot_mj.episode import DEFAULT_EXPERT, EpisodeConfig
 from marxbot_mj.runs import GenerateConfig
 from training.config import ModelConfig, TrainConfig
 from training.experiment import DEFAULT_DATA, Timer, prepare_data
@@ -35,6 +35,7 @@ def bench_train_to_quality(
     recipe: str = "ours",
     max_minutes: float = 15.0,
     data_runs: int = 2000,
+    expert: str = DEFAULT_EXPERT,
     data_root: Path = DEFAULT_DATA,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
@@ -51,7 +52,10 @@ def bench_train_to_quality(
     for row in chosen:
         paper_linear, paper_angular = PAPER_R2[row.paper_key]
         data = prepare_data(
-            GenerateConfig(EpisodeConfig(station=row.station), runs=data_runs), data_root, timer, 0
+            GenerateConfig(EpisodeConfig(station=row.station, expert=expert), runs=data_runs),
+            data_root,
+            timer,
+            0,
         )
         model = ModelConfig(row.arch, dropout=row.dropout)
         config = TrainConfig(model=model, recipe=recipe, loss=row.loss)
@@ -112,6 +116,7 @@ def bench_train_to_quality(
             "torch_threads": torch.get_num_threads(),
         },
         "recipe": recipe,
+        "expert": expert,
         "max_minutes": max_minutes,
         "networks": entries,
     }

@@ -125,10 +125,12 @@ def test_quickstart_pipeline_at_tiny_size(tmp_path):
     assert (tmp_path / "published" / "report.md").read_text() == text
     assert len(copied) > 3 and all(p.exists() for p in copied)
     assert text.count("![") == len(copied) - 1
-    # A second call reuses every finished stage.
+    # A second call reuses every finished stage, and adds no time to the stages it reuses.
     before = (tmp_path / "exp" / "baseline" / "eval" / "metrics.json").stat().st_mtime
+    timings = json.loads((tmp_path / "exp" / "timings.json").read_text())
     run_experiment(preset, tmp_path / "exp", data_root=tmp_path / "data")
     assert (tmp_path / "exp" / "baseline" / "eval" / "metrics.json").stat().st_mtime == before
+    assert json.loads((tmp_path / "exp" / "timings.json").read_text()) == timings
 
 
 def test_publishing_refuses_figures_outside_the_report(tmp_path):

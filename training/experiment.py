@@ -92,6 +92,8 @@ def train_one(training: Training, preset: Preset, data: Path, out: Path, timer: 
 
     config = train_config(training, preset)
     if not training.dagger_rounds:
+        if _trained(out, config):  # reused: its report is rewritten, but no training time is added
+            return train(config, data, out)
         return timer.run(f"train {training.name}", train, config, data, out)
     dagger = DaggerConfig(
         episode=training.episode,
@@ -102,6 +104,21 @@ def train_one(training: Training, preset: Preset, data: Path, out: Path, timer: 
     )
     state = timer.run(f"dagger {training.name}", run_dagger, dagger, out.parent / "dagger")
     return Path(state["rounds"][-1]["checkpoint"])
+
+
+def _trained(out: Path, config) -> bool:
+    """Whether `out` holds a finished training with this config (train() would only reuse it)."""
+    from training.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
+
+    if not checkpoint_path(out).exists():
+        return False
+    try:
+        info = load_checkpoint(out).info
+    except CheckpointError:
+        return False
+    stopped, epochs = info.get("stopped"), len(info.get("history", []))
+    done = stopped is not None and (stopped != "max_epochs" or epochs >= config.max_epochs)
+    return done and info.get("train") == json.loads(json.dumps(config.to_dict()))
 
 
 def evaluate_one(

@@ -72,7 +72,10 @@ def _tiny() -> DaggerConfig:
 
 def test_dagger_rounds_aggregate_label_and_resume(tmp_path, monkeypatch):
     out = tmp_path / "dagger"
-    state = run_dagger(_tiny(), out, log=lambda *_: None)
+    said = []
+    state = run_dagger(_tiny(), out, log=said.append)
+    assert _tiny().episode.expert == "smooth"  # the default, whose back-off is a memory:
+    assert any("warning" in line and "--expert steady" in line for line in said)
     rounds = state["rounds"]
     assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["beta"] == 0.5
     round_1 = Dataset.open(out / "round_1" / "data")

@@ -33,6 +33,8 @@ from training.policy import NetworkPolicy
 from training.train import train
 
 STATE_FILE = "dagger.json"
+# Experts whose command at a state depends on what they did before it (docs/EXPERT.md).
+MEMORY_EXPERTS = {"smooth": "its back-off from a stall beside the goal"}
 
 
 def _digest(checkpoint: Path) -> str:
@@ -81,6 +83,11 @@ def run_dagger(
     """Run (or resume) every round into `out`; returns the state written to OUT/dagger.json."""
     out = Path(out)
     state = _state(config, out)
+    if config.rounds and config.episode.expert in MEMORY_EXPERTS:
+        why = MEMORY_EXPERTS[config.episode.expert]
+        log(f"warning: the '{config.episode.expert}' expert's command depends on its memory "
+            f"({why}), which relabelled states do not carry; DAgger with it collapsed in our "
+            "runs (docs/TRAINING.md): consider --expert steady")  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     datasets: list[Path] = []
     checkpoint: Path | None = None

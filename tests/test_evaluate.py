@@ -125,6 +125,11 @@ def test_quickstart_pipeline_at_tiny_size(tmp_path):
     assert (tmp_path / "published" / "report.md").read_text() == text
     assert len(copied) > 3 and all(p.exists() for p in copied)
     assert text.count("![") == len(copied) - 1
+    from PIL import Image
+
+    figure = next(p for p in copied if p.suffix == ".png")
+    with Image.open(figure) as image:
+        assert image.mode == "P" and image.size[0] > 300  # a compact copy of the whole figure
     # A second call reuses every finished stage, and adds no time to the stages it reuses.
     before = (tmp_path / "exp" / "baseline" / "eval" / "metrics.json").stat().st_mtime
     timings = json.loads((tmp_path / "exp" / "timings.json").read_text())

@@ -290,11 +290,21 @@ def write_report(
     return report
 
 
+def _compact_png(source: Path, target: Path) -> None:
+    """Copy a figure as a 256-colour PNG: a third of the size for line plots and heat maps,
+    which use few colours, so committed results stay small."""
+    from PIL import Image
+
+    with Image.open(source) as image:
+        image.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(
+            target, optimize=True
+        )
+
+
 def publish(out: Path, dest: Path) -> list[Path]:
-    """Copy `out/report.md` and every figure it embeds to `dest`, keeping relative paths (for
-    committing results without datasets, checkpoints or recordings)."""
+    """Copy `out/report.md` and every figure it embeds (as compact PNGs) to `dest`, keeping
+    relative paths (for committing results without datasets, checkpoints or recordings)."""
     import re
-    import shutil
 
     report = (out / "report.md").read_text()
     copied = [dest / "report.md"]
@@ -304,7 +314,7 @@ def publish(out: Path, dest: Path) -> list[Path]:
         if not target.resolve().is_relative_to(dest.resolve()) or Path(rel).is_absolute():
             raise ValueError(f"{out / 'report.md'} embeds {rel!r}, outside the report's folder")
         target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(out / rel, target)
+        _compact_png(out / rel, target)
         copied.append(target)
     (dest / "report.md").write_text(report)
     return copied

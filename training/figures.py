@@ -69,8 +69,12 @@ def plot_rounds(rounds: list[dict[str, Any]], path: str | Path) -> Path:
     left.plot(k, [100 * r["success_strict"] for r in rounds], "s-", label="strict (1 mm, 0.5°)")
     left.set_ylabel("closed-loop success (%)")
     left.set_ylim(0, 100)
-    right.plot(k, [1000 * r["final_position_error_m"] for r in rounds], "o-")
-    right.set_yscale("log")
+    errors = [1000 * r["final_position_error_m"] for r in rounds]
+    right.plot(k, errors, "o-")
+    if max(errors) > 10 * min(errors):  # a collapse spans decades; else a linear axis from 0
+        right.set_yscale("log")
+    else:
+        right.set_ylim(0, 1.1 * max(errors))
     right.set_ylabel("median final position error (mm)")
     for ax in (left, right):
         ax.set_xlabel("DAgger round (0: expert data only)")

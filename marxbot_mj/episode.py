@@ -30,6 +30,9 @@ from marxbot_mj.station import check_station
 TASKS = ("fixed_goal", "ring_goal")
 EXPERTS = ("paper", "clearance", "smooth", "steady")
 DEFAULT_EXPERT = "smooth"  # the best: docs/EXPERT.md
+# Experts whose command at a state depends on what they did before it, which a state
+# relabelled by DAgger does not carry (docs/TRAINING.md): the reason why.
+MEMORY_EXPERTS = {"smooth": "its back-off from a stall beside the goal"}
 
 
 def expert_config(name: str, task: str) -> ExpertConfig:

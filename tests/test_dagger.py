@@ -99,9 +99,11 @@ def test_dagger_rounds_aggregate_label_and_resume(tmp_path, monkeypatch):
 
 
 def test_dagger_presets_relabel_with_an_expert_whose_command_depends_on_the_state_alone():
+    from marxbot_mj.episode import MEMORY_EXPERTS
     from training.experiments import PRESETS
 
     for name in ("dagger-poly", "dagger-mono"):
         trainings = PRESETS[name].trainings
         assert trainings and all(t.dagger_rounds > 0 for t in trainings)
-        assert {t.episode.expert for t in trainings} == {"steady"}  # no back-off memory
+        assert {t.episode.expert for t in trainings} == {"steady"}
+        assert "steady" not in MEMORY_EXPERTS  # its command depends on the state alone

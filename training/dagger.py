@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from marxbot_mj.dataset import Dataset, DatasetError
+from marxbot_mj.episode import MEMORY_EXPERTS
 from marxbot_mj.generate import generate
 from marxbot_mj.mixture import MixturePolicy
 from marxbot_mj.runs import GenerateConfig
@@ -33,8 +34,6 @@ from training.policy import NetworkPolicy
 from training.train import train
 
 STATE_FILE = "dagger.json"
-# Experts whose command at a state depends on what they did before it (docs/EXPERT.md).
-MEMORY_EXPERTS = {"smooth": "its back-off from a stall beside the goal"}
 
 
 def _digest(checkpoint: Path) -> str:

@@ -109,6 +109,7 @@ def train_one(training: Training, preset: Preset, data: Path, out: Path, timer: 
 def _trained(out: Path, config) -> bool:
     """Whether `out` holds a finished training with this config (train() would only reuse it)."""
     from training.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
+    from training.train import is_finished
 
     if not checkpoint_path(out).exists():
         return False
@@ -116,9 +117,8 @@ def _trained(out: Path, config) -> bool:
         info = load_checkpoint(out).info
     except CheckpointError:
         return False
-    stopped, epochs = info.get("stopped"), len(info.get("history", []))
-    done = stopped is not None and (stopped != "max_epochs" or epochs >= config.max_epochs)
-    return done and info.get("train") == json.loads(json.dumps(config.to_dict()))
+    same = info.get("train") == json.loads(json.dumps(config.to_dict()))
+    return same and is_finished(info, config)
 
 
 def evaluate_one(

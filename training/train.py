@@ -169,6 +169,13 @@ def _dataset_identity(datasets: list) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def is_finished(state: dict, config: TrainConfig) -> bool:
+    """Whether a run in `state` (a checkpoint's info) has nothing left to do under `config`: a
+    larger --max-epochs extends a run that its epoch cap stopped."""
+    stopped, epochs = state.get("stopped"), len(state.get("history", []))
+    return stopped is not None and (stopped != "max_epochs" or epochs >= config.max_epochs)
+
+
 def train(
     config: TrainConfig,
     data_dir: str | Path | list[str | Path],
@@ -226,7 +233,7 @@ def train(
             if "cuda" in ckpt.rng and device.type == "cuda":
                 torch.cuda.set_rng_state(ckpt.rng["cuda"], device)
             shuffle.set_state(ckpt.rng["shuffle"])
-            if state["stopped"] == "max_epochs" and len(state["history"]) < config.max_epochs:
+            if not is_finished(state, config):
                 state["stopped"] = None  # resumed with a larger --max-epochs
             log(f"resuming {out} after epoch {len(state['history'])}")
         elif init_from is not None:

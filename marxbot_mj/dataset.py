@@ -44,6 +44,7 @@ from marxbot_mj.dataset_check import (
     read_rows,
 )
 from marxbot_mj.dataset_commit import (
+    LOCK_NAME,
     CommitRecord,
     DatasetDamaged,
     DatasetError,
@@ -54,6 +55,7 @@ from marxbot_mj.dataset_commit import (
     digest,
     fsync_path,
     holds_chunks,
+    lock_folder,
     read_record,
     remove_partial_files,
     sync_rows,
@@ -82,7 +84,7 @@ VERSION = 3  # 3: commit record with block checksums; 2: scan_colour uint8 (was 
 STORE_NAME = "dataset.zarr"
 # Everything marxbot-mj writes into a dataset folder (generate, plot_dataset, record_dataset):
 # a folder holding anything else is not ours, and no command writes a dataset into it.
-OWN_FILES = (STORE_NAME, "summary.json", "figures", "recordings", "pending")
+OWN_FILES = (STORE_NAME, "summary.json", "figures", "recordings", "pending", LOCK_NAME)
 SPLITS = ("train", "validation", "test")  # split codes 0, 1, 2 in meta/split
 
 # name: (shape after the step axis, dtype, meaning)
@@ -225,12 +227,28 @@ class DatasetWriter:
         self._store = _store_path(path)
         self.folder = self._store.parent
         _refuse_foreign_files(self.folder)
-        if overwrite and (self._store.exists() or self._store.is_symlink()):
-            _remove_store(self._store)
-        self._failed: str | None = None  # why a commit failed: this writer appends no more
-        if not (self._store.exists() and self._resume(attrs)):
-            self.folder.mkdir(parents=True, exist_ok=True)
-            self._group, self._record = _create_store(self._store, attrs)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._lock = lock_folder(self.folder)  # held until finish() or close()
+        try:
+            if overwrite and (self._store.exists() or self._store.is_symlink()):
+                _remove_store(self._store)
+            self._failed: str | None = None  # why a commit failed: this writer appends no more
+            if not (self._store.exists() and self._resume(attrs)):
+                self._group, self._record = _create_store(self._store, attrs)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Release the folder to other writers (finish does; a writer that is dropped does
+        too). What was committed stays committed."""
+        self._lock.close()
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def _resume(self, attrs: Mapping[str, Any]) -> bool:
         """Reopen the store and cut off any uncommitted rows; False if its creation had been
@@ -295,6 +313,7 @@ class DatasetWriter:
                 write_record(self._store, record)  # the commit
             except BaseException as error:
                 self._failed = f"{type(error).__name__}: {error}"
+                self.close()  # this writer appends no more: the folder may be reopened
                 raise
         self._record = record
 
@@ -317,6 +336,7 @@ class DatasetWriter:
         with deferred_interrupt():
             self._group.attrs.update({"summary": summary, "complete": True})
             fsync_path(self._store / "zarr.json")
+        self.close()
 
 
 # --------------------------------------------------------------------------- reading

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import sys
 import time
@@ -18,6 +17,7 @@ import numpy as np
 from marxbot_mj import pending as pending_runs
 from marxbot_mj.dataset import DatasetWriter, split_assignment
 from marxbot_mj.model import model_hash
+from marxbot_mj.resources import free_memory
 from marxbot_mj.rollout import Policy
 from marxbot_mj.runner import BatchRunner
 from marxbot_mj.runs import GenerateConfig, draw_run, draw_runs, run_ids, run_seed
@@ -35,7 +35,7 @@ def check_resources(runs: int, out: Path) -> None:
     """Refuse, before anything is drawn or written, a run count this machine cannot hold."""
     gib = 2**30
     memory = runs * MEMORY_PER_RUN
-    available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    available = free_memory()
     if memory > available:
         raise ValueError(
             f"{runs:,} runs need about {memory / gib:,.1f} GiB of memory to set up; "
@@ -168,6 +168,7 @@ def generate(
             ready.append((next_run, *pending.pop(next_run)))
             next_run += 1
 
+    simulating_done = False
     try:
         take_ready()
         for run, steps, result in runs_left:
@@ -176,6 +177,7 @@ def generate(
             bar.update(1)
             take_ready()
             write()
+        simulating_done = True
     finally:  # on Ctrl-C or a crash too: keep every run that is complete
         runs_left.close()  # stops the simulation threads
         try:
@@ -185,6 +187,8 @@ def generate(
             bar.close()
             if pending:  # finished, but behind a run that did not: kept for the next time
                 _keep_pending(saved_dir, pending, digest)
+            if not simulating_done:  # the folder is free to resume, even in this process
+                writer.close()
     pending_runs.clear(saved_dir)
     end = time.perf_counter()
     summary = summarize(out, end - started, end - simulating, simulated)

@@ -196,7 +196,10 @@ def generate_on_ray(
                     nodes.add(shard["node"])
                     next_start += count
                     bar.update(count)
-        finally:  # on Ctrl-C or a failure: what was appended is committed; stop the rest
+        except BaseException:  # on Ctrl-C or a failure: what was appended is committed
+            writer.close()
+            raise
+        finally:  # stop the rest
             for ref in running:
                 ray.cancel(ref, force=True)
             bar.close()

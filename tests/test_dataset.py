@@ -6,7 +6,10 @@ import json
 import os
 import shutil
 import signal
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -521,11 +524,33 @@ def test_a_folder_holding_only_our_files_receives_a_dataset(tmp_path):
 
 
 def test_our_file_list_names_what_our_commands_write():
+    from marxbot_mj.dataset_commit import LOCK_NAME
     from marxbot_mj.pending import FOLDER
     from marxbot_mj.plots import FIGURES_DIR
     from marxbot_mj.recording import RECORDINGS_DIR
 
-    assert {"dataset.zarr", "summary.json", FIGURES_DIR, RECORDINGS_DIR, FOLDER} == set(OWN_FILES)
+    own = {"dataset.zarr", "summary.json", FIGURES_DIR, RECORDINGS_DIR, FOLDER, LOCK_NAME}
+    assert own == set(OWN_FILES)
+
+
+def test_a_second_writer_of_a_folder_is_refused_until_the_first_is_done(tmp_path):
+    first = write(tmp_path, blocks=(2,), finish=False)
+    with pytest.raises(DatasetError, match=rf"being written by process {os.getpid()}.*resume"):
+        DatasetWriter(tmp_path, ATTRS)
+    first.append(*make_runs(2, 1))  # the refusal touched nothing of the first's
+    first.finish({"runs": 3})
+    assert DatasetWriter(tmp_path, ATTRS).completed_runs == 3  # released by finish
+
+
+def test_the_writer_lock_dies_with_its_process(tmp_path):
+    """A writer killed mid-run (no finish, no close) leaves a folder the next one resumes."""
+    code = (
+        "import os, sys; sys.path.insert(0, sys.argv[2]); "
+        "from test_dataset import write; write(sys.argv[1], blocks=(2,), finish=False); "
+        "os.kill(os.getpid(), 9)"
+    )
+    subprocess.run([sys.executable, "-c", code, str(tmp_path), str(Path(__file__).parent)])
+    assert DatasetWriter(tmp_path, ATTRS).completed_runs == 2
 
 
 def test_fsync_reaches_every_file_of_a_block(tmp_path, monkeypatch):

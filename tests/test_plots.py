@@ -243,3 +243,29 @@ def test_synthetic_dataset_helper_is_what_the_tests_assume(tmp_path):
     assert ds.run(0)["position_error"][-1] == pytest.approx(0.0, abs=1e-9)
     assert ds.run(1)["position_error"][-1] > 0.5
     assert math.isclose(ds.runs["initial_pose"][1, 0], C.FIXED_GOAL[0] + 1.1)
+
+
+def _goal_stars(ax) -> list:
+    return [line for line in ax.get_lines() if line.get_marker() == "*"]
+
+
+def test_trajectories_mark_each_runs_own_goal_in_task_2(tmp_path, uniform_dir):
+    from marxbot_mj.dataset import Dataset
+    from marxbot_mj.plots.draw import new_figure, run_colour
+    from marxbot_mj.plots.panels import plot_trajectories
+
+    config = GenerateConfig(runs=3, episode=EpisodeConfig(task="ring_goal", max_steps=5))
+    generate(config, tmp_path / "ring", progress=False)
+    ring = Dataset.open(tmp_path / "ring")
+    goals = ring.runs["goal_pose"]
+    assert len(np.unique(goals, axis=0)) == 3
+    ax = new_figure(6, 6).add_subplot()
+    plot_trajectories(ax, ring, [0, 1, 2], ranges=False)
+    stars = _goal_stars(ax)
+    assert [tuple(s.get_xydata()[0]) for s in stars] == [tuple(g[:2]) for g in goals]
+    assert [s.get_color() for s in stars] == [run_colour(k, 3) for k in range(3)]
+
+    fixed = Dataset.open(uniform_dir)  # Task 1: one goal, one star
+    ax = new_figure(6, 6).add_subplot()
+    plot_trajectories(ax, fixed, [0, 1, 2], ranges=False)
+    assert len(_goal_stars(ax)) == 1

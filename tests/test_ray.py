@@ -85,7 +85,8 @@ def test_a_partial_dataset_resumes_after_its_committed_shards(
     out = tmp_path / "partial"
     steps, runs, model = simulate_range(CONFIG, 0, 4, threads=1)
     writer = DatasetWriter(out, dataset_attrs(CONFIG, model))
-    writer.append(steps, runs)  # one shard committed, then the driver died
+    writer.append(steps, runs)  # one shard committed, then the driver died ...
+    writer.close()  # ... and its lock with it
     summary = generate_on_ray(CONFIG, out, shard_runs=4, progress=False)
     assert summary["ray"]["resumed_after_runs"] == 4
     assert summary["ray"]["shards"] == 2  # runs 4-7 and 8-11 only

@@ -41,7 +41,8 @@ def release(
         )
     checkpoint = load_checkpoint(run)
     found = json.loads(Path(metrics).read_text())
-    seeds = _seed_table([Path(metrics), *seed_metrics]) if seed_metrics else ""  # checked first
+    others = [json.loads(Path(p).read_text()) for p in seed_metrics or []]
+    seeds = _seed_table([found, *others]) if others else ""  # checked before anything is written
     history = checkpoint.info.get("history", [])
     info = {k: checkpoint.info[k] for k in KEEP_INFO if k in checkpoint.info}
     info["history"] = [{k: h[k] for k in ("epoch", "val_loss") if k in h} for h in history]
@@ -123,10 +124,10 @@ def _card(
     return "\n".join(lines)
 
 
-def _seed_table(metrics_files: list[Path]) -> str:
-    """The headline metrics as mean (min – max) over the training seeds' evaluations."""
-    stats = summary(metrics_files)
-    seeds = [json.loads(Path(p).read_text()) for p in metrics_files]
+def _seed_table(seeds: list[dict]) -> str:
+    """The headline metrics as mean (min – max) over the training seeds' evaluations (their
+    metrics.json, read)."""
+    stats = summary(seeds)
     starts = {(m["config"]["seed"], m["learned"]["runs"]) for m in seeds}
     if len(starts) > 1:
         raise ValueError(f"the seeds' evaluations used different starts {sorted(starts)}: "
@@ -147,8 +148,8 @@ def _seed_table(metrics_files: list[Path]) -> str:
         ("touched the station", fmt("station_contact_fraction", 100, " %", 2)),
     ]  # fmt: skip
     return "\n".join([
-        f"Over {len(metrics_files)} training seeds of the same recipe (this one and "
-        f"{len(metrics_files) - 1} others), the same starts: mean (min – max).",
+        f"Over {len(seeds)} training seeds of the same recipe (this one and "
+        f"{len(seeds) - 1} others), the same starts: mean (min – max).",
         "",
         "| metric | over the seeds |",
         "|---|---|",
@@ -162,9 +163,10 @@ def _runs(data: dict) -> str:
     return f"{made.get('runs', '?')} expert runs (seed {made.get('seed', '?')})"
 
 
-def summary(metrics_files: list[Path]) -> dict[str, Any]:
-    """Mean and spread (min, max) of the headline metrics over several evaluations."""
-    rows = [json.loads(Path(p).read_text())["learned"] for p in metrics_files]
+def summary(evaluations: list[dict]) -> dict[str, Any]:
+    """Mean and spread (min, max) of the headline metrics over several evaluations (each a
+    metrics.json, read)."""
+    rows = [m["learned"] for m in evaluations]
     out = {}
     for key, get in (
         ("success_docking", lambda m: m["success_docking"]),

@@ -12,7 +12,6 @@ Per step t of a run (docs/EXPORT.md says the same for users):
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from marxbot_mj.dataset import SPLITS, Dataset
 from marxbot_mj.episode import goal_observation, reward
 from marxbot_mj.export.config import ACTIONS, ExportError
 from marxbot_mj.geometry import pose_errors
+from marxbot_mj.resources import free_memory
 
 # Bytes a step takes in memory while exported: the arrays read (~1.4 kB) and the columns and
 # statistics made from them; measured peak 4.0 kB a step (750 MB) on the 2000-run dataset, and
@@ -87,7 +87,7 @@ class Episodes:
 def check_memory(steps: int) -> None:
     """Refuse, before reading, a dataset too large to export in this machine's free memory."""
     need = steps * MEMORY_PER_STEP
-    free = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    free = free_memory()
     if need > free:
         raise ExportError(
             f"exporting {steps:,} steps needs about {need / 2**30:.1f} GiB of memory and "

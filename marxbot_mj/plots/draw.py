@@ -97,6 +97,7 @@ def draw_goal(
     length: float = 1.5 * C.ROBOT_RADIUS,
     zorder: float = 6,
     label: str | None = "goal",
+    colour: Any = "gold",
 ) -> None:
     """The goal pose: a star at the position and an arrow of `length` along the goal heading."""
     x, y, yaw = (float(v) for v in goal[:3])
@@ -112,7 +113,7 @@ def draw_goal(
         [y],
         marker="*",
         markersize=11,
-        color="gold",
+        color=colour,
         markeredgecolor="black",
         linestyle="none",
         label=label,

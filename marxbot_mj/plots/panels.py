@@ -184,7 +184,9 @@ def plot_heatmap(
         edges[0], edges[1], np.ma.masked_equal(counts, 0).T, cmap="magma_r", norm=norm, zorder=1
     )
     draw_station(ax, station(ds), alpha=0.9)
-    draw_goal(ax, ds.runs["goal_pose"][0], label=None)
+    goals = ds.runs["goal_pose"]
+    if (goals == goals[0]).all():  # one goal (Task 1); Task 2's thousands would hide the map
+        draw_goal(ax, goals[0], label=None)
     xy_axes(ax, title)
     ax.set_xlim(edges[0][0], edges[0][-1])
     ax.set_ylim(edges[1][0], edges[1][-1])
@@ -310,7 +312,13 @@ def plot_trajectories(ax: Axes, ds: Dataset, runs: Sequence[int], *, ranges: boo
         )
         draw_robot(ax, path[0], colour=colour)
         draw_robot(ax, ds.runs["final_pose"][i], colour=colour, filled=True)
-    draw_goal(ax, ds.runs["goal_pose"][runs[0]], label=None)
+    goals = ds.runs["goal_pose"][list(runs)]
+    if (goals == goals[0]).all():
+        draw_goal(ax, goals[0], label=None)
+    else:  # Task 2: each run's own goal, in its colour
+        for k, goal in enumerate(goals):
+            draw_goal(ax, goal, label=None, colour=run_colour(k, len(runs)))
+        points.append(goals[:, :2])
     fit_limits(ax, np.concatenate(points), margin=0.2)
     if len(runs) <= 10:
         ax.legend(loc="best", fontsize=7, ncols=2)

@@ -20,7 +20,11 @@ from marxbot_mj.episode import EpisodeConfig
 from marxbot_mj.geometry import wrap_angle
 from marxbot_mj.station import BOXES, station_distance
 
-INITIAL_POSES = ("uniform", "demo-circle", "demo-various")
+INITIAL_POSES = ("uniform", "near-goal", "demo-circle", "demo-various")
+# 'near-goal' starts (ours): where a learned controller ends up when it misses the strict
+# tolerance, a few mm to cm off the goal, its heading a few degrees off the goal's.
+NEAR_GOAL_RADIUS = 0.06  # m
+NEAR_GOAL_HEADING = math.radians(30)  # rad, at most, either way
 
 # The paper's demo starts relative to the goal: (r, bearing from the goal, absolute heading).
 _DEMO_CIRCLE = [(2.0, k * 2 * math.pi / 10, k * 2 * math.pi / 10 - math.pi / 2) for k in range(10)]
@@ -59,6 +63,18 @@ def sample_initial_pose(goal: np.ndarray, random: np.random.RandomState) -> np.n
         bearing = random.uniform(0.0, 2 * math.pi)
         xy = goal[:2] + radius * np.array([math.cos(bearing), math.sin(bearing)])
         heading = random.uniform(0.0, 2 * math.pi)
+        if station_distance(xy) >= C.ROBOT_RADIUS + C.STATION_CLEARANCE:
+            return np.array([xy[0], xy[1], float(wrap_angle(heading))])
+
+
+def sample_near_goal_pose(goal: np.ndarray, random: np.random.RandomState) -> np.ndarray:
+    """(3,) pose uniform over the NEAR_GOAL_RADIUS disc round the goal, heading within
+    NEAR_GOAL_HEADING of the goal's, clear of the station by 1 cm."""
+    while True:
+        radius = NEAR_GOAL_RADIUS * math.sqrt(random.uniform())
+        bearing = random.uniform(0.0, 2 * math.pi)
+        xy = goal[:2] + radius * np.array([math.cos(bearing), math.sin(bearing)])
+        heading = goal[2] + random.uniform(-NEAR_GOAL_HEADING, NEAR_GOAL_HEADING)
         if station_distance(xy) >= C.ROBOT_RADIUS + C.STATION_CLEARANCE:
             return np.array([xy[0], xy[1], float(wrap_angle(heading))])
 
@@ -116,6 +132,8 @@ def draw_run(
     goal = sample_goal(task, random) if goal is None else check_goal(task, goal)
     if initial_poses == "uniform":
         initial = sample_initial_pose(goal, random)
+    elif initial_poses == "near-goal":
+        initial = sample_near_goal_pose(goal, random)
     else:
         r, bearing, heading = DEMO_POSES[initial_poses][run]
         initial = np.array([goal[0] + r * math.cos(bearing), goal[1] + r * math.sin(bearing),
@@ -164,8 +182,9 @@ class GenerateConfig:
     )
     initial_poses: str = field(
         default="uniform",
-        metadata={"help": "uniform over the 1.8 m disc round the goal, or one of the paper's "
-                  "demo sets", "choices": INITIAL_POSES},
+        metadata={"help": "uniform over the 1.8 m disc round the goal; near-goal: within 6 cm "
+                  "of it, heading within 30 degrees of its (ours: where learners miss); or one "
+                  "of the paper's demo sets", "choices": INITIAL_POSES},
     )  # fmt: skip
     goal: tuple[float, float, float] | None = field(
         default=None,

@@ -10,7 +10,8 @@ from marxbot_mj import constants as C
 from marxbot_mj.dataset import RUN_KEYS, STEP_KEYS, Dataset, DatasetError
 from marxbot_mj.episode import EpisodeConfig, expert_config
 from marxbot_mj.generate import GenerateConfig, generate
-from marxbot_mj.runs import DEMO_POSES, draw_runs
+from marxbot_mj.geometry import wrap_angle
+from marxbot_mj.runs import DEMO_POSES, NEAR_GOAL_HEADING, NEAR_GOAL_RADIUS, draw_runs
 from marxbot_mj.station import station_distance
 
 RUNS = 24
@@ -190,6 +191,17 @@ def test_uniform_starts_clear_the_station_and_lie_in_the_disc():
     initial, goals = draw_runs("fixed_goal", "uniform", 5, 400)
     assert np.all(np.hypot(*(initial[:, :2] - goals[:, :2]).T) <= C.INITIAL_RADIUS)
     assert np.all(station_distance(initial[:, :2]) >= C.ROBOT_RADIUS + C.STATION_CLEARANCE)
+
+
+@pytest.mark.parametrize("task", ["fixed_goal", "ring_goal"])
+def test_near_goal_starts_lie_round_each_goal_heading_its_way(task):
+    initial, goals = draw_runs(task, "near-goal", 5, 400)
+    offset = np.hypot(*(initial[:, :2] - goals[:, :2]).T)
+    assert offset.max() <= NEAR_GOAL_RADIUS and np.median(offset) > NEAR_GOAL_RADIUS / 2
+    turn = np.abs(wrap_angle(initial[:, 2] - goals[:, 2]))
+    assert turn.max() <= NEAR_GOAL_HEADING and turn.max() > 0.9 * NEAR_GOAL_HEADING
+    assert np.all(station_distance(initial[:, :2]) >= C.ROBOT_RADIUS + C.STATION_CLEARANCE)
+    assert len(np.unique(goals, axis=0)) == (1 if task == "fixed_goal" else 400)
 
 
 def test_ring_goal_runs_draw_goals_in_the_ring():

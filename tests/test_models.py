@@ -67,6 +67,7 @@ def test_goal_input_is_required_exactly_when_goal_conditioned():
         {"dropout": -0.1},
         {"goal_conditioned": 1},
         {"goal_join": "fc2"},
+        {"scan_input": "log"},
     ],
 )
 def test_model_config_is_validated(bad):
@@ -77,6 +78,9 @@ def test_model_config_is_validated(bad):
 def test_model_config_round_trips_and_refuses_unknown_keys():
     config = PRESETS["task2"]
     assert ModelConfig.from_dict(config.to_dict()) == config
+    assert "scan_input" not in config.to_dict()  # the paper's input: configs as written before
+    inverse = ModelConfig("maxpool", scan_input="inverse")
+    assert ModelConfig.from_dict(inverse.to_dict()) == inverse and inverse.name == "maxpool+inverse"
     with pytest.raises(ValueError, match="unknown"):
         ModelConfig.from_dict({**config.to_dict(), "width": 3})
 
@@ -120,12 +124,16 @@ def _pair(name: str) -> tuple[torch.nn.Module, torch.nn.Module]:
 
 @pytest.mark.parametrize("name", list(CONFIGS))
 @pytest.mark.parametrize("mode", ["train", "eval"])
-def test_cpu_path_computes_what_the_reference_modules_compute(name, mode, monkeypatch):
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_cpu_path_computes_what_the_reference_modules_compute(name, mode, dtype, monkeypatch):
+    """In float32 as trained; in float64 too, where the gradients must agree to rounding: in
+    float32 the BatchNorm's gradients are sums that cancel to ~1e-3 of their terms, so the two
+    paths' summation orders (which depend on the CPU's GEMM kernels) differ there by up to ~1 %."""
     monkeypatch.setattr(cpu_conv, "CHUNK", 48)  # several chunks, an uneven last one, two workers
-    fast, reference = _pair(name)
-    scan = _scan(130)
-    goal = torch.randn(130, 4) if CONFIGS[name].goal_conditioned else None
-    target = torch.randn(130, 2)
+    fast, reference = (model.to(dtype) for model in _pair(name))
+    scan = _scan(130).to(dtype)
+    goal = torch.randn(130, 4, dtype=dtype) if CONFIGS[name].goal_conditioned else None
+    target = torch.randn(130, 2, dtype=dtype)
     for model in (fast, reference):
         model.train(mode == "train")
         torch.manual_seed(5)  # the same dropout masks
@@ -136,19 +144,24 @@ def test_cpu_path_computes_what_the_reference_modules_compute(name, mode, monkey
     out_fast = fast(scan, goal)
     torch.manual_seed(6)
     out_reference = reference(scan, goal)
-    torch.testing.assert_close(out_fast, out_reference, rtol=1e-5, atol=1e-6)
+    tolerance = (
+        {"rtol": 1e-4, "atol": 1e-5} if dtype == torch.float32 else {"rtol": 1e-9, "atol": 1e-12}
+    )
+    torch.testing.assert_close(out_fast, out_reference, **tolerance)
+    if dtype == torch.float32:  # the gradients: float64 below
+        return
     before_pool = ("norm.", "convs.0.", "convs.1.") if fast.pool else ()
     for (key, p), q in zip(fast.named_parameters(), reference.parameters(), strict=True):
         if key.startswith(before_pool):
             # Values in a pool window that are equal, or equal to the last bit, can round
             # differently in the two implementations, so either may get the gradient: compare
             # against the largest.
-            assert (p.grad - q.grad).abs().max() <= 5e-3 * q.grad.abs().max(), key
+            assert (p.grad - q.grad).abs().max() <= 1e-9 * q.grad.abs().max(), key
         else:
-            torch.testing.assert_close(p.grad, q.grad, rtol=1e-4, atol=1e-7, msg=key)
+            torch.testing.assert_close(p.grad, q.grad, rtol=1e-9, atol=1e-12, msg=key)
     for key, buffer in fast.state_dict().items():  # BatchNorm running statistics
         torch.testing.assert_close(
-            buffer, reference.state_dict()[key], rtol=1e-5, atol=1e-7, msg=key
+            buffer, reference.state_dict()[key], rtol=1e-9, atol=1e-12, msg=key
         )
 
 
@@ -172,3 +185,19 @@ def test_flop_count_agrees_with_torch_flop_counter(name):
     # those from conv1's weight gradient instead, so training_flops leaves it out.
     conv1 = 2 * models.forward_macs(config)["conv1"]
     assert counter.get_total_flops() == 8 * (training_flops(config) + conv1)
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_the_inverse_range_input_is_the_distance_network_fed_one_over_the_distance(fast):
+    torch.manual_seed(0)
+    inverse = build_model(ModelConfig("maxpool", scan_input="inverse")).eval()
+    plain = build_model(ModelConfig("maxpool")).eval()
+    plain.load_state_dict(inverse.state_dict())
+    for model in (inverse, plain):
+        model.use_fast_path = fast
+    scan = _scan(8) + 0.1  # distances from 0.1 m
+    inverted = scan.clone()
+    inverted[:, 3] = 1 / scan[:, 3]
+    with torch.no_grad():
+        torch.testing.assert_close(inverse(scan), plain(inverted))
+        assert not torch.allclose(inverse(scan), plain(scan))

@@ -16,6 +16,7 @@ from marxbot_mj.episode import EpisodeConfig
 from marxbot_mj.runs import INITIAL_POSES
 
 ARCHS = ("baseline", "maxpool")
+SCAN_INPUTS = ("distance", "inverse")  # training.models.ScanNet: the range channel's transform
 LOSSES = ("mse", "smooth_l1", "asinh")  # asinh: training.targets.asinh_loss
 DEVICES = ("auto", "cpu", "cuda")
 # The expert's clamped label (what DAgger relabels), the command sent to the motors (the same for
@@ -52,6 +53,12 @@ class ModelConfig:
         metadata={"help": "where the goal joins a goal-conditioned network: fc1 (the paper), "
                   "or every fully connected layer", "choices": ("fc1", "every")},
     )  # fmt: skip
+    scan_input: str = field(
+        default="distance",
+        metadata={"help": "the range channel the network sees: the distance (m, the paper), or "
+                  "its inverse (1/m, ours), which resolves near surfaces more finely",
+                  "choices": SCAN_INPUTS},
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHS:
@@ -66,6 +73,10 @@ class ModelConfig:
             raise ValueError(f"goal_conditioned must be a bool, got {self.goal_conditioned!r}")
         if self.goal_join not in ("fc1", "every"):
             raise ValueError(f"unknown goal_join {self.goal_join!r}; choose fc1 or every")
+        if self.scan_input not in SCAN_INPUTS:
+            raise ValueError(
+                f"unknown scan_input {self.scan_input!r}; choose one of {', '.join(SCAN_INPUTS)}"
+            )
 
     @property
     def name(self) -> str:
@@ -74,10 +85,14 @@ class ModelConfig:
             + ("+dropout" if self.dropout else "")
             + ("+goal" if self.goal_conditioned else "")
             + ("@every" if self.goal_conditioned and self.goal_join == "every" else "")
+            + ("+inverse" if self.scan_input == "inverse" else "")
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        data = asdict(self)
+        if self.scan_input == "distance":  # the paper's input: as written before the option
+            del data["scan_input"]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:

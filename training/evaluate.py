@@ -71,7 +71,7 @@ def evaluate(
     trained_episode = trained_on.get("episode", {})
     episode = EpisodeConfig(**{**trained_episode, "task": task, "station": station})
     runs = (
-        config.runs if config.initial_poses == "uniform" else len(DEMO_POSES[config.initial_poses])
+        len(DEMO_POSES[config.initial_poses]) if config.initial_poses in DEMO_POSES else config.runs
     )
     main = GenerateConfig(episode, runs=runs, seed=config.seed, initial_poses=config.initial_poses)
     expert_dir, learned_dir = _run_pair(main, policy, name, out, threads, "main")

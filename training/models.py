@@ -24,6 +24,7 @@ from training.config import ModelConfig
 from training.cpu_conv import fast_features, plan
 
 SCAN_CHANNELS = 4  # R, G, B, distance (docs/PAPER.md, "Networks")
+DISTANCE = 3  # the range channel
 SCAN_SIZE = 180  # rays over 360°
 GOAL_SIZE = 4  # x, y, cos yaw, sin yaw (ours; the original fed raw x, y, yaw)
 OUTPUT_SIZE = 2  # left, right wheel speed, m/s
@@ -77,6 +78,13 @@ class ScanNet(nn.Module):
         self.use_fast_path = True
         self._plan = plan(CONVS[config.arch], self.pool, SCAN_SIZE)
 
+    def scan_input(self, scan: torch.Tensor) -> torch.Tensor:
+        """The scan as the convs see it: the range channel as given (m) or inverted (1/m, where
+        1 mm at 20 cm moves the input 10x as much, relative to its spread, as in metres)."""
+        if self.config.scan_input == "distance":
+            return scan
+        return torch.cat([scan[:, :DISTANCE], scan[:, DISTANCE:].clamp_min(0.01).reciprocal()], 1)
+
     def features(self, scan: torch.Tensor) -> torch.Tensor:
         """The last conv's output after its ReLU, (B, C, L), by the reference modules."""
         h = self.norm(scan)
@@ -91,7 +99,7 @@ class ScanNet(nn.Module):
         return (
             self.use_fast_path
             and scan.device.type == "cpu"
-            and scan.dtype == torch.float32
+            and scan.dtype in (torch.float32, torch.float64)  # float64: the tests' exact check
             and not scan.requires_grad
             and self._plan is not None
             and self.norm.track_running_stats
@@ -105,6 +113,7 @@ class ScanNet(nn.Module):
         if self.config.goal_conditioned != (goal is not None):
             need = "needs a" if self.config.goal_conditioned else "takes no"
             raise ValueError(f"the {self.config.name} network {need} goal input")
+        scan = self.scan_input(scan)
         channels, length = self.feature_shape
         weight, bias = self.fc1.weight, self.fc1.bias
         scan_weight = weight[:, : channels * length]

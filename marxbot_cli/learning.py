@@ -212,8 +212,8 @@ def _experiment(command: ExperimentCommand) -> int:
                 f"about {preset.minutes():.0f} min on 2 CPU cores"
             )
             for t in preset.trainings:
-                what = f"{t.arch}, dropout {t.dropout}, {t.loss}, {t.station}, {t.task}, " \
-                       f"'{t.expert}' expert"  # fmt: skip
+                what = f"{t.arch}, dropout {t.dropout}, range as {t.scan_input}, {t.loss}, " \
+                       f"{t.station}, {t.task}, '{t.expert}' expert"  # fmt: skip
                 rounds = f", {t.dagger_rounds} DAgger rounds" if t.dagger_rounds else ""
                 print(f"{'':14s}- {t.name}: {what}, seed {t.seed}{rounds}")
         return 0

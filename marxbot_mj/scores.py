@@ -63,8 +63,9 @@ def scores_by_band(
 ) -> dict[str, dict[str, float]]:
     """R² (ours and the original's) of linear and angular velocity in each band of distance to
     the goal, and (`blank`: rows whose scan hit nothing within its range) for those; with
-    sample counts, and the RMS error and the targets' standard deviation (m/s, rad/s), which
-    say what a low R² means where the targets hardly vary (at the goal)."""
+    sample counts, the RMS error and the targets' standard deviation (m/s, rad/s), which say
+    what a low R² means where the targets hardly vary (at the goal), and the gain: the slope
+    of the prediction regressed on the target (how much of the expert's command it gives)."""
     position_error = np.asarray(position_error)
     masks = {f"{lo:g}-{hi:g} m": (position_error >= lo) & (position_error < hi) for lo, hi in BANDS}
     if blank is not None:
@@ -81,4 +82,8 @@ def scores_by_band(
             for kind, (p, t) in zip(("linear", "angular"), pairs, strict=True):
                 out[name][f"rmse_{kind}"] = float(np.sqrt(np.mean((p - t) ** 2)))
                 out[name][f"target_std_{kind}"] = float(np.std(t))
+                var = float(np.var(t))
+                out[name][f"gain_{kind}"] = (
+                    float(np.cov(p, t, bias=True)[0, 1] / var) if var else None
+                )
     return out

@@ -126,3 +126,28 @@ def test_commands_are_scored_by_distance_to_the_goal():
     assert near["rmse_linear"] == pytest.approx(0.01) and near["rmse_angular"] == pytest.approx(0)
     assert near["r2_linear"] < 1 and far["r2_linear"] == far["r2_angular"] == 1.0
     assert near["target_std_linear"] == pytest.approx(np.std(target[:100].mean(1)))
+    assert near["gain_linear"] == pytest.approx(1.0) and far["gain_angular"] == pytest.approx(1.0)
+    halved = scores_by_band(target / 2, target, distance)["0.1-0.5 m"]  # gives half the command
+    assert halved["gain_linear"] == pytest.approx(0.5) and halved["gain_angular"] == pytest.approx(
+        0.5
+    )
+    assert halved["r2_linear"] < 1
+
+
+def test_final_pose_in_the_goal_frame(constructed, tmp_path):
+    frame = closed_loop_metrics(constructed)["final_pose_in_goal_frame"]
+    assert frame["runs"] == 2  # the third run ends at the back wall, not docked
+    assert frame["along_m"]["median"] == pytest.approx(-0.0075)  # 0 and 1.5 cm short
+    assert frame["past_fraction"] == 0.0 and frame["beside_m"]["median"] == pytest.approx(0.0)
+    assert frame["within_strict_along"] == 0.5 and frame["within_strict_beside"] == 1.0
+    # A run that stops 2 mm past the goal, 3 mm beside its axis, turned 1 degree.
+    run, info = _straight_run(1.0, GOAL[0] - 0.002, 40)  # 2 mm past the goal
+    info["final_pose"] = info["final_pose"] + np.array([0.0, 0.003, math.radians(1.0)])
+    frame = closed_loop_metrics(_write(tmp_path / "beside", [(run, info)]))[
+        "final_pose_in_goal_frame"
+    ]
+    assert frame["along_m"]["median"] == pytest.approx(0.002)
+    assert frame["past_fraction"] == 1.0
+    assert frame["beside_m"]["median"] == pytest.approx(0.003)
+    assert frame["turned_rad"]["median"] == pytest.approx(math.radians(1.0))
+    assert frame["within_strict_along"] == frame["within_strict_beside"] == 0.0

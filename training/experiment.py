@@ -72,7 +72,10 @@ def train_config(training: Training, preset: Preset):
     from training.config import ModelConfig, TrainConfig
 
     model = ModelConfig(
-        training.arch, dropout=training.dropout, goal_conditioned=training.goal_conditioned
+        training.arch,
+        dropout=training.dropout,
+        goal_conditioned=training.goal_conditioned,
+        scan_input=training.scan_input,
     )
     return TrainConfig(
         model=model,

@@ -38,6 +38,7 @@ class Training:
     seed: int = 0  # training seed (weights, dropout, shuffling)
     dagger_rounds: int = 0  # > 0: DAgger rounds after round 0 (training.dagger)
     expert: str = DEFAULT_EXPERT  # who demonstrates (and, in DAgger, relabels)
+    scan_input: str = "distance"  # the range channel: the paper's metres, or ours, 1/m
 
     @property
     def goal_conditioned(self) -> bool:
@@ -101,9 +102,14 @@ def _paper_rows() -> tuple[tuple[Training, ...], ...]:
 _EXP1, _EXP2, _EXP3, _TASK2 = _paper_rows()
 
 
+# Our controller: max pooling without dropout, seeing the range as 1/m (docs/TRAINING.md,
+# "What limits strict success").
+OURS = {"arch": "maxpool", "dropout": 0.0, "scan_input": "inverse"}
+
+
 def _seeds(name: str, **kwargs) -> tuple[Training, ...]:
-    """Three trainings of one network that differ only in their training seed."""
-    return tuple(Training(f"{name}-seed{s}", dropout=0.0, seed=s, **kwargs) for s in range(3))
+    """Three trainings of our controller that differ only in their training seed."""
+    return tuple(Training(f"{name}-seed{s}", seed=s, **OURS, **kwargs) for s in range(3))
 
 
 PRESETS: dict[str, Preset] = {
@@ -154,7 +160,7 @@ PRESETS: dict[str, Preset] = {
             "The whole pipeline on small settings: the paper's baseline and our controller",
             (
                 Training("baseline", arch="baseline", dropout=0.0, paper_key="baseline"),
-                Training("maxpool-poly", station="poly", dropout=0.0),
+                Training("maxpool-poly", station="poly", **OURS),
             ),
             data_runs=300,
             eval_runs=100,

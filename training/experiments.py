@@ -132,12 +132,12 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "task1-poly",
-            "Our Task 1 controller, polychrome: max pooling without dropout, three seeds",
+            "Our Task 1 controller, polychrome: max pooling, no dropout, range as 1/m, three seeds",
             _seeds("maxpool-poly", station="poly"),
         ),
         Preset(
             "task1-mono",
-            "Our Task 1 controller, monochrome: max pooling without dropout, three seeds",
+            "Our Task 1 controller, monochrome: max pooling, no dropout, range as 1/m, three seeds",
             _seeds("maxpool-mono", station="mono"),
         ),
         Preset(
@@ -152,7 +152,7 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "task2-poly",
-            "Our Task 2 controller: goal-conditioned max pooling without dropout, three seeds",
+            "Our Task 2 controller: goal-conditioned max pooling, range as 1/m, three seeds",
             _seeds("goal-poly", station="poly", task="ring_goal"),
         ),
         Preset(

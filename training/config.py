@@ -237,7 +237,7 @@ class TrainConfig:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; choose one of {choices}")
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {**asdict(self), "model": self.model.to_dict()}  # its own rule for old keys
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
@@ -338,4 +338,4 @@ class DaggerConfig:
         return self.data_seed if round_ == 0 else 1000 + self.data_seed + round_
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {**asdict(self), "train": self.train.to_dict()}

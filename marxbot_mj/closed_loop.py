@@ -56,26 +56,25 @@ def path_lengths(ds: Dataset) -> np.ndarray:
     return lengths
 
 
-def final_pose_in_goal_frame(ds: Dataset) -> dict[str, Any]:
-    """Where the docked runs (2 cm, 5°) stop, in the goal's frame: along its axis (signed, > 0
-    past the goal), beside it and turned from it, and how many are within the strict tolerance
-    on each count alone: which of the three keeps runs out of it."""
-    x, y, th = goal_frame(ds.runs["final_pose"], ds.runs["goal_pose"])
-    docked = (np.hypot(x, y) < C.DOCKING_POSITION_TOLERANCE) & (
-        np.abs(th) < C.DOCKING_HEADING_TOLERANCE
-    )
-    x, y, th = x[docked], np.abs(y[docked]), np.abs(th[docked])
+def final_pose_in_goal_frame(ds: Dataset, docked: np.ndarray) -> dict[str, Any]:
+    """Where the `docked` runs (bool per run) stop, in the goal's frame: along its axis (signed,
+    > 0 past the goal), beside it and turned from it, and how many are within the strict
+    tolerance on each count alone: which of the three keeps runs out of it."""
+    x, y, th = goal_frame(ds.runs["final_pose"][docked], ds.runs["goal_pose"][docked])
+    y, th = np.abs(y), np.abs(th)
+
+    def share(inside: np.ndarray) -> float | None:
+        return float(inside.mean()) if len(inside) else None
+
     return {
-        "runs": int(docked.sum()),
+        "runs": len(x),
         "along_m": _spread(x),
-        "past_fraction": float((x > 0).mean()) if len(x) else None,
+        "past_fraction": share(x > 0),
         "beside_m": _spread(y),
         "turned_rad": _spread(th),
-        "within_strict_along": float((np.abs(x) < C.GOAL_POSITION_TOLERANCE).mean())
-        if len(x)
-        else None,
-        "within_strict_beside": float((y < C.GOAL_POSITION_TOLERANCE).mean()) if len(x) else None,
-        "within_strict_turned": float((th < C.GOAL_HEADING_TOLERANCE).mean()) if len(x) else None,
+        "within_strict_along": share(np.abs(x) < C.GOAL_POSITION_TOLERANCE),
+        "within_strict_beside": share(y < C.GOAL_POSITION_TOLERANCE),
+        "within_strict_turned": share(th < C.GOAL_HEADING_TOLERANCE),
     }
 
 
@@ -112,7 +111,7 @@ def closed_loop_metrics(ds: Dataset, reference: Dataset | None = None) -> dict[s
         },
         "final_position_error_m": _spread(final_pos),
         "final_heading_error_rad": _spread(final_head),
-        "final_pose_in_goal_frame": final_pose_in_goal_frame(ds),
+        "final_pose_in_goal_frame": final_pose_in_goal_frame(ds, docked),
         "time_to_goal_s": _spread(seconds),
         "station_contact_fraction": float(touched.mean()),
         "path_length_m": _spread(lengths),

@@ -244,12 +244,6 @@ class DatasetWriter:
         too). What was committed stays committed."""
         self._lock.close()
 
-    def __enter__(self) -> DatasetWriter:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def _resume(self, attrs: Mapping[str, Any]) -> bool:
         """Reopen the store and cut off any uncommitted rows; False if its creation had been
         interrupted (no record, no data), so it was removed and is to be created again."""

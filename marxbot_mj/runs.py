@@ -9,7 +9,7 @@ another dataset of the same seed with more runs.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -55,28 +55,37 @@ def sample_goal(task: str, random: np.random.RandomState) -> np.ndarray:
     return np.array([radius * math.cos(bearing), radius * math.sin(bearing), heading])
 
 
+def _clear_pose(
+    goal: np.ndarray,
+    random: np.random.RandomState,
+    radius: float,
+    heading: Callable[[np.random.RandomState], float],
+) -> np.ndarray:
+    """(3,) pose uniform over the disc of `radius` round the goal, its heading drawn by
+    `heading`, clear of the station by 1 cm (drawn again until it is)."""
+    while True:
+        r = radius * math.sqrt(random.uniform())
+        bearing = random.uniform(0.0, 2 * math.pi)
+        xy = goal[:2] + r * np.array([math.cos(bearing), math.sin(bearing)])
+        yaw = heading(random)
+        if station_distance(xy) >= C.ROBOT_RADIUS + C.STATION_CLEARANCE:
+            return np.array([xy[0], xy[1], float(wrap_angle(yaw))])
+
+
 def sample_initial_pose(goal: np.ndarray, random: np.random.RandomState) -> np.ndarray:
     """(3,) pose uniform over the 1.8 m disc around the goal, heading uniform, clear of the
     station by 1 cm (the original did not reject overlaps; we do)."""
-    while True:
-        radius = C.INITIAL_RADIUS * math.sqrt(random.uniform())
-        bearing = random.uniform(0.0, 2 * math.pi)
-        xy = goal[:2] + radius * np.array([math.cos(bearing), math.sin(bearing)])
-        heading = random.uniform(0.0, 2 * math.pi)
-        if station_distance(xy) >= C.ROBOT_RADIUS + C.STATION_CLEARANCE:
-            return np.array([xy[0], xy[1], float(wrap_angle(heading))])
+    return _clear_pose(goal, random, C.INITIAL_RADIUS, lambda r: r.uniform(0.0, 2 * math.pi))
 
 
 def sample_near_goal_pose(goal: np.ndarray, random: np.random.RandomState) -> np.ndarray:
     """(3,) pose uniform over the NEAR_GOAL_RADIUS disc round the goal, heading within
     NEAR_GOAL_HEADING of the goal's, clear of the station by 1 cm."""
-    while True:
-        radius = NEAR_GOAL_RADIUS * math.sqrt(random.uniform())
-        bearing = random.uniform(0.0, 2 * math.pi)
-        xy = goal[:2] + radius * np.array([math.cos(bearing), math.sin(bearing)])
-        heading = goal[2] + random.uniform(-NEAR_GOAL_HEADING, NEAR_GOAL_HEADING)
-        if station_distance(xy) >= C.ROBOT_RADIUS + C.STATION_CLEARANCE:
-            return np.array([xy[0], xy[1], float(wrap_angle(heading))])
+
+    def heading(r: np.random.RandomState) -> float:
+        return goal[2] + r.uniform(-NEAR_GOAL_HEADING, NEAR_GOAL_HEADING)
+
+    return _clear_pose(goal, random, NEAR_GOAL_RADIUS, heading)
 
 
 def check_initial_poses(initial_poses: str, runs: int) -> None:

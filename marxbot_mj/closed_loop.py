@@ -11,7 +11,8 @@ import numpy as np
 from marxbot_mj import constants as C
 from marxbot_mj.dataset import Dataset
 from marxbot_mj.docking import goal_frame
-from marxbot_mj.geometry import pose_errors
+from marxbot_mj.geometry import docked as is_docked
+from marxbot_mj.geometry import goal_reached, pose_errors
 from marxbot_mj.scores import command_scores, scores_by_band
 
 
@@ -84,8 +85,7 @@ def closed_loop_metrics(ds: Dataset, reference: Dataset | None = None) -> dict[s
     Success is judged on the pose at the END of the run, the pose the robot is left in.
     """
     final_pos, final_head = pose_errors(ds.runs["final_pose"], ds.runs["goal_pose"])
-    strict = (final_pos < C.GOAL_POSITION_TOLERANCE) & (final_head < C.GOAL_HEADING_TOLERANCE)
-    docked = (final_pos < C.DOCKING_POSITION_TOLERANCE) & (final_head < C.DOCKING_HEADING_TOLERANCE)
+    strict, docked = goal_reached(final_pos, final_head), is_docked(final_pos, final_head)
     steps = ds.steps(
         keys=[
             "station_contact",

@@ -28,11 +28,14 @@ from marxbot_mj.expert import ExpertConfig
 from marxbot_mj.station import check_station
 
 TASKS = ("fixed_goal", "ring_goal")
-EXPERTS = ("paper", "clearance", "smooth", "steady")
+EXPERTS = ("paper", "clearance", "smooth", "steady", "replanning")
 DEFAULT_EXPERT = "smooth"  # the best: docs/EXPERT.md
 # Experts whose command at a state depends on what they did before it, which a state
 # relabelled by DAgger does not carry (docs/TRAINING.md): the reason why.
-MEMORY_EXPERTS = {"smooth": "its back-off from a stall beside the goal"}
+MEMORY_EXPERTS = {
+    "smooth": "its back-off from a stall beside the goal",
+    "replanning": "its back-off from a stall beside the goal",
+}
 
 
 def expert_config(name: str, task: str) -> ExpertConfig:
@@ -41,16 +44,19 @@ def expert_config(name: str, task: str) -> ExpertConfig:
     station for any goal, stops inside the tolerance with a smooth near-goal law and searches
     while the scan is blank ('smooth'); or 'smooth' without its back-off ('steady'): a robot
     stalled beside the goal stays, where 'smooth' backs off and comes in again, a manoeuvre that
-    hangs on the expert's memory of the stall, which a learner relabelled by DAgger cannot see.
+    hangs on the expert's memory of the stall, which a learner relabelled by DAgger cannot see;
+    or 'smooth' that plans afresh from the present pose every control step ('replanning'), so
+    that which way it goes round the station depends on where the robot is, not on where the run
+    began: labels a memoryless learner can fit (Task 2).
 
     The paper's and 'clearance' use the reverse gear in Task 1 only, as the paper did.
     """
     if name not in EXPERTS:
         raise ValueError(f"unknown expert {name!r}: choose one of {', '.join(EXPERTS)}")
-    if name in ("smooth", "steady"):
+    if name in ("smooth", "steady", "replanning"):
         from marxbot_mj.smooth import smooth_config
 
-        return smooth_config(task, back_off=name == "smooth")
+        return smooth_config(task, back_off=name != "steady", replan_every=name == "replanning")
     fixed = task == "fixed_goal"
     ours = name == "clearance" and fixed
     return ExpertConfig(reverse_gear=fixed, detour=ours, reverse_when_facing=ours)
@@ -118,7 +124,8 @@ class EpisodeConfig:
         metadata={
             "help": "the omniscient expert: the paper's law, ours that detours round the "
             "station (Task 1), or ours that plans round it, stops at the goal and searches on "
-            "a blank scan (docs/EXPERT.md)",
+            "a blank scan ('smooth'); without the back-off ('steady'); or 'smooth' planning "
+            "afresh every step ('replanning', for learners on Task 2): docs/EXPERT.md",
             "choices": EXPERTS,
         },
     )

@@ -43,3 +43,10 @@ def goal_reached(position_error: np.ndarray, heading_error: np.ndarray) -> np.nd
     return (np.asarray(position_error) < C.GOAL_POSITION_TOLERANCE) & (
         np.asarray(heading_error) < C.GOAL_HEADING_TOLERANCE
     )
+
+
+def docked(position_error: np.ndarray, heading_error: np.ndarray) -> np.ndarray:
+    """Within the docking tolerance: 2 cm and 5 degrees."""
+    return (np.asarray(position_error) < C.DOCKING_POSITION_TOLERANCE) & (
+        np.asarray(heading_error) < C.DOCKING_HEADING_TOLERANCE
+    )

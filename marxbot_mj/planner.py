@@ -12,9 +12,10 @@ closer than that, never comes closer than it starts). Candidates from a pose:
 
 Cost = control steps of the roll-outs. The expert steers to the first target only and plans
 again from the pose where it hands over (within `handover` of a waypoint), so the plan absorbs
-the physics' small departures from the unicycle. Waypoints: a ring round the station centre,
-at each bearing four headings (tangent either way, radially in and out). Figures and tuning:
-docs/EXPERT.md, Part 3.
+the physics' small departures from the unicycle; with `replan_every` it also plans again every
+so many steps (every step: its command depends on the present pose alone). Waypoints: a ring
+round the station centre, at each bearing four headings (tangent either way, radially in and
+out). Figures and tuning: docs/EXPERT.md, Part 3.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ __all__ = [
     "rollout",
     "rollout_base",
     "plan",
+    "onward_costs",
     "clearance_needed",
     "GOAL",
     "BASE",
@@ -55,6 +57,9 @@ class PlannerConfig:
     arrive: float = 0.05  # m: a goal leg ends here (the near-goal law takes over)
     prefer_base: bool = False  # take the base law whenever it is clear (Task 1)
     forward_only: bool = False  # no reverse-gear legs (to measure what reversing gains)
+    # Plan afresh from the present pose at least every this many control steps (0: only where
+    # a leg ends or the robot drifts): 1 makes the command a function of the present state.
+    replan_every: int = 0
 
     def __post_init__(self) -> None:
         for name in ("ring_radius", "handover", "margin", "arrive"):
@@ -67,6 +72,14 @@ class PlannerConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"PlannerConfig.{name} must be a positive int, got {value!r}")
+        if (
+            isinstance(self.replan_every, bool)
+            or not isinstance(self.replan_every, int)
+            or self.replan_every < 0
+        ):
+            raise ValueError(
+                f"PlannerConfig.replan_every must be an int >= 0, got {self.replan_every!r}"
+            )
         for name in ("prefer_base", "forward_only"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
@@ -168,11 +181,14 @@ def plan(
     law: ExpertConfig,
     config: PlannerConfig,
     base: ExpertConfig | None = None,
+    onward: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The first leg of the cheapest clear plan from each robot pose (K, 3) to its goal (K, 3).
 
     `law` gives Park-Kuipers' gains; `base` (or None) adds the base law as a direct candidate,
     taken wherever it is clear if config.prefer_base (then nothing else is rolled out there).
+    `onward` (K, M): `onward_costs(goal, ...)`, where the caller keeps them (they depend on the
+    goal alone); None: computed here.
 
     Returns kind (K,) int (GOAL, BASE or WAYPOINT), target (K, 3), reverse (K,) bool and the
     plan's cost in steps (K,) float, inf where nothing is clear (then: the base law if given,
@@ -186,8 +202,9 @@ def plan(
         base_cost = _steps(rollout_base(robot, goal, base, config))
     rest = ~np.isfinite(base_cost) if config.prefer_base else np.ones(k, bool)
     if rest.any():
+        cached = None if onward is None else onward[rest]
         kind[rest], target[rest], reverse[rest], cost[rest] = _plan_legs(
-            robot[rest], goal[rest], law, config
+            robot[rest], goal[rest], law, config, cached
         )
     # The base law where it is clear and no worse, and where nothing at all is clear.
     take = (np.isfinite(base_cost) & (base_cost <= cost)) | (
@@ -197,8 +214,22 @@ def plan(
     return kind, np.where(take[:, None], goal, target), reverse & ~take, cost
 
 
+def onward_costs(goal: np.ndarray, law: ExpertConfig, config: PlannerConfig) -> np.ndarray:
+    """(K, M) cheapest steps from each waypoint on to each goal (K, 3), over any chain of
+    waypoints and a last leg in either gear."""
+    k, w = len(goal), waypoints(config)
+    m = len(w)
+    rows, cols = np.repeat(np.arange(k), m), np.tile(np.arange(m), k)
+    last = _legs(w[cols], goal[rows], config.arrive, law, config).reshape(k, m, 2).min(axis=2)
+    return (waypoint_costs(law, config)[None, :, :] + last[:, None, :]).min(axis=2)
+
+
 def _plan_legs(
-    robot: np.ndarray, goal: np.ndarray, law: ExpertConfig, config: PlannerConfig
+    robot: np.ndarray,
+    goal: np.ndarray,
+    law: ExpertConfig,
+    config: PlannerConfig,
+    onward: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """`plan` over Park-Kuipers legs only: the goal directly or via waypoints."""
     k, w = len(robot), waypoints(config)
@@ -209,8 +240,8 @@ def _plan_legs(
     # A waypoint already within reach is where the robot is: go on to the next one instead.
     reached = np.hypot(*(robot[rows, :2] - w[cols, :2]).T).reshape(k, m) < 1.5 * config.handover
     first[reached] = np.inf
-    last = _legs(w[cols], goal[rows], config.arrive, law, config).reshape(k, m, 2).min(axis=2)
-    onward = (waypoint_costs(law, config)[None, :, :] + last[:, None, :]).min(axis=2)  # (K, M)
+    if onward is None:
+        onward = onward_costs(goal, law, config)
     via = (first + _skipped(law, config) + onward[:, :, None]).reshape(k, 2 * m)
     best_via, best_direct = via.argmin(axis=1), direct.argmin(axis=1)
     via_cost = via[np.arange(k), best_via]

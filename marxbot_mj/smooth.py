@@ -33,7 +33,15 @@ from marxbot_mj.docking import (
     near_goal_law,
 )
 from marxbot_mj.expert import Expert, ExpertConfig, _poses, unicycle_command, wheel_speeds
-from marxbot_mj.planner import BASE, WAYPOINT, PlannerConfig, clearance_needed, plan
+from marxbot_mj.planner import (
+    BASE,
+    WAYPOINT,
+    PlannerConfig,
+    clearance_needed,
+    onward_costs,
+    plan,
+    waypoints,
+)
 from marxbot_mj.search import SearchConfig, arc_sees_within
 from marxbot_mj.station import BOXES, station_distance
 
@@ -88,11 +96,11 @@ class SmoothExpertConfig(ExpertConfig):
         return SmoothExpert
 
 
-def smooth_config(task: str, back_off: bool = True) -> SmoothExpertConfig:
+def smooth_config(task: str, back_off: bool = True, replan_every: int = 0) -> SmoothExpertConfig:
     """The 'smooth' expert of a task. Task 1: the 'clearance' law far away, the near-goal law
     with the cavity corridor, the planner where the clearance law would touch the station, the
     search. Task 2: the planner (either gear) and the near-goal law; no search (docs/EXPERT.md:
-    at 200 steps it costs 1.8 % of the ring-goal runs)."""
+    at 200 steps it costs 1.8 % of the ring-goal runs). `replan_every`: PlannerConfig's."""
     fixed = task == "fixed_goal"
     near = NearGoalConfig(corridor_start=_ARMS, corridor=C.FIXED_GOAL[0] if fixed else 0.0)
     if not back_off:  # a stall is never detected, so never backed off from
@@ -102,7 +110,7 @@ def smooth_config(task: str, back_off: bool = True) -> SmoothExpertConfig:
         detour=fixed,
         reverse_when_facing=fixed,
         near=near,
-        planner=PlannerConfig(prefer_base=fixed),
+        planner=PlannerConfig(prefer_base=fixed, replan_every=int(replan_every)),
         search=SearchConfig() if fixed else None,
     )
 
@@ -125,6 +133,10 @@ class SmoothExpert(Expert):
         self._target = np.zeros((n, 3))
         self._leg_reverse = np.zeros(n, bool)
         self._floor = np.zeros(n)  # the clearance the plan keeps from the station
+        self._age = np.zeros(n, np.int64)  # control steps since the leg was planned
+        m = 0 if self.config.planner is None else len(waypoints(self.config.planner))
+        self._onward = np.zeros((n, m))  # the planner's waypoint-to-goal costs ...
+        self._onward_goal = np.full((n, 3), np.nan)  # ... for these goals
 
     def reset_slots(self, slots: np.ndarray) -> None:
         super().reset_slots(slots)
@@ -205,17 +217,30 @@ class SmoothExpert(Expert):
         # The physics may depart from the roll-out near the station: plan again from there.
         clearance = station_distance(robot[:, :2])
         drifted = clearance < self._floor - _DRIFT
-        rows = np.flatnonzero(far & (~self._planned | passed | drifted))
+        every = cfg.planner.replan_every
+        due = (self._age >= every) if every else np.zeros(len(robot), bool)
+        self._age += mask
+        rows = np.flatnonzero(far & (~self._planned | passed | drifted | due))
         if len(rows) == 0:
             return
         base = cfg.base() if cfg.planner.prefer_base else None
-        leg, target, reverse, _ = plan(
-            robot[rows], goal[rows], cfg.park_kuipers(), cfg.planner, base
-        )
+        law = cfg.park_kuipers()
+        onward = None
+        if cfg.planner.replan_every:  # planning every few steps: keep what depends on the goal
+            onward = self._onward_for(goal, rows, law)
+        leg, target, reverse, _ = plan(robot[rows], goal[rows], law, cfg.planner, base, onward)
         self._leg[rows], self._target[rows], self._leg_reverse[rows] = leg, target, reverse
-        self._planned[rows] = True
+        self._planned[rows], self._age[rows] = True, 1
         self._floor[rows] = clearance_needed(clearance[rows], cfg.planner.margin)
         Expert.reset_slots(self, rows[leg == BASE])  # the base law starts afresh, as rolled out
+
+    def _onward_for(self, goal: np.ndarray, rows: np.ndarray, law: ExpertConfig) -> np.ndarray:
+        """The planner's onward costs to the goals of `rows`, computed once per goal."""
+        new = rows[~np.all(self._onward_goal[rows] == goal[rows], axis=1)]
+        if len(new):
+            self._onward[new] = onward_costs(goal[new], law, self.config.planner)
+            self._onward_goal[new] = goal[new]
+        return self._onward[rows]
 
     def _next_mode(
         self,

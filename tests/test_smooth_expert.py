@@ -227,6 +227,31 @@ def test_ring_goals_converge_and_keep_clear_on_the_unicycle():
     assert station_distance(res["poses"][..., :2]).min() > C.ROBOT_RADIUS
 
 
+def test_the_replanning_expert_reaches_ring_goals_and_its_command_is_a_function_of_the_pose():
+    """'replanning' plans afresh every step, so far from the goal (before the near-goal law's
+    hysteresis takes over) a fresh expert put at any visited pose commands what it commanded
+    there; the default expert's command also depends on the plan it made from its start."""
+    initial, goals = draw_runs("ring_goal", "uniform", 4, 40)
+    replanning = expert_config("replanning", "ring_goal")
+    assert replanning.planner.replan_every == 1
+    res = simulate(initial, goals, Expert(replanning), steps=200)
+    assert (res["reached_step"] >= 0).mean() >= 0.95
+    assert station_distance(res["poses"][..., :2]).min() > C.ROBOT_RADIUS
+    steps = [10, 25, 40]
+    at = res["poses"][:, steps].reshape(-1, 3)
+    goal = np.repeat(goals, len(steps), axis=0)
+    far = np.hypot(*goal_frame(at, goal)[:2]) > 0.3
+    fresh = Expert(replanning)
+    _, command = fresh(at, goal)
+    np.testing.assert_allclose(command[far], res["wheels"][:, steps].reshape(-1, 2)[far])
+    # The default expert keeps its plan between waypoints: some of its commands differ there.
+    kept = simulate(initial, goals, Expert(expert_config("smooth", "ring_goal")), steps=200)
+    at = kept["poses"][:, steps].reshape(-1, 3)
+    far = np.hypot(*goal_frame(at, goal)[:2]) > 0.3
+    _, command = Expert(expert_config("smooth", "ring_goal"))(at, goal)
+    assert not np.allclose(command[far], kept["wheels"][:, steps].reshape(-1, 2)[far])
+
+
 # --- the search ---
 
 
@@ -334,6 +359,8 @@ def test_configs_reject_bad_values():
         SearchConfig(horizon=0)
     with pytest.raises(ValueError, match="margin"):
         PlannerConfig(margin=0.0)
+    with pytest.raises(ValueError, match="replan_every"):
+        PlannerConfig(replan_every=-1)
     with pytest.raises(ValueError, match="near"):
         SmoothExpertConfig(near="yes")
     with pytest.raises(ValueError, match="k1"):

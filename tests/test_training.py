@@ -406,3 +406,17 @@ def test_oracle_sees_the_goal_and_the_station_in_the_robot_frame(tmp_path):
     result = oracle_fit(tmp_path / "data", epochs=1)
     assert np.isfinite(result["validation"]["r2_linear"])
     assert sum(b["samples"] for b in result["by_distance"].values()) > 0
+
+
+def test_driving_from_true_poses_docks_with_the_experts_law_and_not_standing_still():
+    from marxbot_mj.episode import EpisodeConfig
+    from marxbot_mj.expert import Expert
+    from training.oracle import drive_from_true_poses
+
+    episode = EpisodeConfig(station="poly")
+    expert = Expert(episode.expert_config)
+    expert.reset(6)
+    follows = drive_from_true_poses(lambda r, g: expert(r, g)[1], episode, runs=6, seed=3)
+    stands = drive_from_true_poses(lambda r, g: np.zeros((len(r), 2)), episode, runs=6, seed=3)
+    assert follows["success_docking"] == 1.0 and follows["final_position_error_m_median"] < 0.002
+    assert stands["success_docking"] == 0.0 and stands["final_position_error_m_median"] > 0.1

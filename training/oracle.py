@@ -6,7 +6,11 @@ the validation split, overall and by distance to the goal. Where even this fit i
 labels are not a function of the state (the expert remembers its plan, gear or mode), and no
 network that sees one scan can reproduce them.
 
-    python -m training.oracle DATA [--epochs 10] [--seed 0]
+With `--closed-loop N` the fitted MLP then drives N fresh starts of the dataset's task in
+physics from the true poses: whether labels fitted this well dock at all, with perfect
+perception (if they do not, no network that sees a scan will).
+
+    python -m training.oracle DATA [--epochs 10] [--seed 0] [--closed-loop 500 --eval-seed 11]
 """
 
 from __future__ import annotations
@@ -38,8 +42,16 @@ def relative_poses(robot_pose: np.ndarray, goal_pose: np.ndarray) -> np.ndarray:
     return np.stack(goal + station, axis=1).astype(np.float32)
 
 
-def oracle_fit(data_dir: str | Path, *, epochs: int = 10, seed: int = 0) -> dict[str, Any]:
-    """Validation scores of an MLP fitted on the true relative poses (see the module doc)."""
+def oracle_fit(
+    data_dir: str | Path,
+    *,
+    epochs: int = 10,
+    seed: int = 0,
+    closed_loop: int = 0,
+    eval_seed: int = 11,
+) -> dict[str, Any]:
+    """Validation scores of an MLP fitted on the true relative poses (see the module doc), and
+    with `closed_loop` > 0 its closed-loop scores on that many starts of `eval_seed`."""
     dataset = open_dataset(data_dir)
     train, val = (dataset.steps(split, KEYS) for split in ("train", "validation"))
     x_train = torch.from_numpy(relative_poses(train["robot_pose"], train["goal_pose"]))
@@ -67,11 +79,73 @@ def oracle_fit(data_dir: str | Path, *, epochs: int = 10, seed: int = 0) -> dict
     with torch.no_grad():
         prediction = (net(x_val) * std + mean).numpy()
     target = np.asarray(val["expert_command_clamped"], np.float64)
-    return {
+    result = {
         "dataset": str(data_dir),
         "epochs": epochs,
         "validation": command_scores(prediction, target),
         "by_distance": scores_by_band(prediction, target, val["position_error"]),
+    }
+    if closed_loop:
+
+        def policy(robot_pose: np.ndarray, goal_pose: np.ndarray) -> np.ndarray:
+            x = torch.from_numpy(relative_poses(robot_pose, goal_pose))
+            with torch.no_grad():
+                return (net(x) * std + mean).double().numpy()
+
+        result["closed_loop"] = drive_from_true_poses(
+            policy, episode_of(dataset), closed_loop, eval_seed
+        )
+    return result
+
+
+def episode_of(dataset) -> Any:
+    """The EpisodeConfig a dataset's runs played."""
+    from dataclasses import fields
+
+    from marxbot_mj.episode import EpisodeConfig
+
+    names = {f.name for f in fields(EpisodeConfig)}
+    return EpisodeConfig(**{k: v for k, v in dataset.config.items() if k in names})
+
+
+def drive_from_true_poses(policy, episode, runs: int, seed: int) -> dict[str, Any]:
+    """Docking and strict success, final error and contact of `policy(robot_pose, goal_pose)
+    -> wheel speeds` (N, 2) driving `runs` uniform starts of `seed` in physics, by the episode's
+    rules."""
+    import dataclasses
+
+    from marxbot_mj.geometry import docked, goal_reached, pose_errors
+    from marxbot_mj.model import build_model, build_static_model
+    from marxbot_mj.mujoco_backend import MujocoBatchBackend
+    from marxbot_mj.rollout import Rollout
+    from marxbot_mj.runs import draw_runs
+
+    initial, goals = draw_runs(episode.task, "uniform", seed, runs)
+    backend = MujocoBatchBackend(
+        build_model(episode.station, rangefinders=False),
+        build_static_model(episode.station),
+        runs,
+        0,
+    )
+    # The cheapest expert: its labels are not used, only the episode's rules.
+    rollout = Rollout(backend, dataclasses.replace(episode, expert="paper"))
+    slots = np.arange(runs)
+    rollout.start(slots, initial, goals, slots, seed)
+    touched = np.zeros(runs, bool)
+    while rollout.active.any():
+        obs = rollout.observe()
+        done, _ = rollout.act(policy(obs.robot_pose, obs.goal_pose))
+        touched |= rollout.contact & rollout.active
+        rollout.run_of[done] = -1
+    position, heading = pose_errors(backend.poses(runs), goals)
+    strict, success = goal_reached(position, heading), docked(position, heading)
+    return {
+        "runs": runs,
+        "seed": seed,
+        "success_docking": float(success.mean()),
+        "success_strict": float(strict.mean()),
+        "final_position_error_m_median": float(np.median(position)),
+        "station_contact_fraction": float(touched.mean()),
     }
 
 
@@ -80,10 +154,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("data", type=Path, help="a dataset folder (marxbot-mj generate --out)")
     parser.add_argument("--epochs", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--closed-loop", type=int, default=0, help="runs to drive (0: none)")
+    parser.add_argument("--eval-seed", type=int, default=11, help="seed of those runs' starts")
     args = parser.parse_args(argv)
     if args.epochs < 1:
         parser.error(f"--epochs must be at least 1, got {args.epochs}")
-    result = oracle_fit(args.data, epochs=args.epochs, seed=args.seed)
+    if args.closed_loop < 0:
+        parser.error(f"--closed-loop must be >= 0, got {args.closed_loop}")
+    result = oracle_fit(
+        args.data,
+        epochs=args.epochs,
+        seed=args.seed,
+        closed_loop=args.closed_loop,
+        eval_seed=args.eval_seed,
+    )
     v = result["validation"]
     print(f"{args.data}: validation R² linear {v['r2_linear']:.3f}, angular {v['r2_angular']:.3f}")
     for band, s in result["by_distance"].items():
@@ -92,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"  {band}: {s['r2_linear']:.2f} / {s['r2_angular']:.2f} ({s['samples']} samples)"
             )
     print(json.dumps(result["validation"]))
+    if "closed_loop" in result:
+        print("closed loop from the true poses:", json.dumps(result["closed_loop"]))
     return 0
 
 

@@ -16,7 +16,7 @@ from shimmy.utils.dm_env import dm_spec2gym_space
 
 from marxbot_mj import constants as C
 from marxbot_mj import episode as E
-from marxbot_mj.geometry import goal_reached, pose_errors
+from marxbot_mj.geometry import docked, goal_reached, pose_errors
 from marxbot_mj.tasks import DockingTask
 
 ENV_IDS = {"marxbot_mj/FixedGoal-v0": "fixed_goal", "marxbot_mj/RingGoal-v0": "ring_goal"}
@@ -76,9 +76,8 @@ def policy_space(observation_space: spaces.Dict, privileged: bool) -> spaces.Dic
 def infos(pose: np.ndarray, goal_pose: np.ndarray, expert_action: np.ndarray) -> dict[str, Any]:
     """The info values of (N,) states: (N,) arrays, (N, 2) and (N, 3) ones; all new arrays."""
     position, heading = pose_errors(pose, goal_pose)
-    docked = (position < C.DOCKING_POSITION_TOLERANCE) & (heading < C.DOCKING_HEADING_TOLERANCE)
     return {
-        "is_success": docked,
+        "is_success": docked(position, heading),
         "is_success_strict": goal_reached(position, heading),
         "position_error": position,
         "heading_error": heading,

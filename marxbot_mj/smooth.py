@@ -226,7 +226,7 @@ class SmoothExpert(Expert):
         base = cfg.base() if cfg.planner.prefer_base else None
         law = cfg.park_kuipers()
         onward = None
-        if cfg.planner.replan_every:  # planning every few steps: keep what depends on the goal
+        if every:  # planning every few steps: keep what depends on the goal alone
             onward = self._onward_for(goal, rows, law)
         leg, target, reverse, _ = plan(robot[rows], goal[rows], law, cfg.planner, base, onward)
         self._leg[rows], self._target[rows], self._leg_reverse[rows] = leg, target, reverse

@@ -108,42 +108,42 @@ def episode_of(dataset) -> Any:
     return EpisodeConfig(**{k: v for k, v in dataset.config.items() if k in names})
 
 
+class _TruePosePolicy:
+    """A runner `Policy` that drives from the true poses: `command(robot_pose, goal_pose)`."""
+
+    def __init__(self, command) -> None:
+        self.command = command
+
+    def reset(self, n_runs: int) -> None:
+        pass
+
+    def __call__(self, obs) -> np.ndarray:
+        return self.command(obs.robot_pose, obs.goal_pose)
+
+
 def drive_from_true_poses(policy, episode, runs: int, seed: int) -> dict[str, Any]:
     """Docking and strict success, final error and contact of `policy(robot_pose, goal_pose)
     -> wheel speeds` (N, 2) driving `runs` uniform starts of `seed` in physics, by the episode's
-    rules."""
+    rules (the runner's, as an evaluation plays them)."""
     import dataclasses
 
     from marxbot_mj.geometry import docked, goal_reached, pose_errors
-    from marxbot_mj.model import build_model, build_static_model
-    from marxbot_mj.mujoco_backend import MujocoBatchBackend
-    from marxbot_mj.rollout import Rollout
+    from marxbot_mj.runner import BatchRunner
     from marxbot_mj.runs import draw_runs
 
     initial, goals = draw_runs(episode.task, "uniform", seed, runs)
-    backend = MujocoBatchBackend(
-        build_model(episode.station, rangefinders=False),
-        build_static_model(episode.station),
-        runs,
-        0,
-    )
-    # The cheapest expert: its labels are not used, only the episode's rules.
-    rollout = Rollout(backend, dataclasses.replace(episode, expert="paper"))
-    slots = np.arange(runs)
-    rollout.start(slots, initial, goals, slots, seed)
-    touched = np.zeros(runs, bool)
-    while rollout.active.any():
-        obs = rollout.observe()
-        done, _ = rollout.act(policy(obs.robot_pose, obs.goal_pose))
-        touched |= rollout.contact & rollout.active
-        rollout.run_of[done] = -1
-    position, heading = pose_errors(backend.poses(runs), goals)
-    strict, success = goal_reached(position, heading), docked(position, heading)
+    # The cheapest expert: its labels are not used, only the episode's rules. One lane: the
+    # policy may keep state, and a second lane would drive a copy of it from another thread.
+    runner = BatchRunner(dataclasses.replace(episode, expert="paper"), runs, threads=1)
+    final, touched = np.empty((runs, 3)), np.zeros(runs, bool)
+    for run, steps, result in runner.run(initial, goals, _TruePosePolicy(policy), seed=seed):
+        final[run], touched[run] = result["final_pose"], steps["station_contact"].any()
+    position, heading = pose_errors(final, goals)
     return {
         "runs": runs,
         "seed": seed,
-        "success_docking": float(success.mean()),
-        "success_strict": float(strict.mean()),
+        "success_docking": float(docked(position, heading).mean()),
+        "success_strict": float(goal_reached(position, heading).mean()),
         "final_position_error_m_median": float(np.median(position)),
         "station_contact_fraction": float(touched.mean()),
     }

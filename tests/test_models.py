@@ -32,6 +32,8 @@ def _scan(batch: int, seed: int = 0) -> torch.Tensor:
         ("maxpool+dropout", 263_530),
         ("task2", 264_042),
         ("task2@every", 264_042 + 4 * 128 + 4 * 2),
+        # fc3 -> a 4-number pose (128 x 4 + 4), then the control MLP 8 -> 256 -> 256 -> 128 -> 2
+        ("task2@pose", 263_530 - 258 + 516 + 2304 + 65_792 + 32_896 + 258),
     ],
 )
 def test_parameter_counts_match_the_paper(name, count):
@@ -48,6 +50,24 @@ def test_shapes(name):
     channels, length = model.feature_shape
     assert channels * length == 1440  # the paper's fc1 input
     assert model.features(_scan(3)).shape == (3, channels, length)
+
+
+def test_the_pose_network_turns_the_goal_into_the_robot_frame_with_its_station_estimate():
+    # The station 1 m to the robot's left, turned -90° (the robot at (1, 0) facing +y): a goal
+    # at the station's origin lies there too, and one 2 m along the station's x axis, facing
+    # the robot's way, lies 1 m to its right. The estimate's heading is normalised.
+    station = torch.tensor([[0.0, 1.0, 0.0, -2.0]])
+    goals = torch.tensor([[0.0, 0.0, 1.0, 0.0], [2.0, 0.0, 0.0, 1.0]])
+    out = models.robot_frame(station.expand(2, 4), goals)
+    expected = [[0, 1, 0, -1, 0, 1, 0, -1], [0, -1, 1, 0, 0, 1, 0, -1]]
+    torch.testing.assert_close(out, torch.tensor(expected, dtype=torch.float32), atol=1e-6, rtol=0)
+    model = build_model(CONFIGS["task2@pose"]).eval()
+    scan, goal = _scan(3), torch.randn(3, 4)
+    with torch.no_grad():
+        speeds, estimate = model.forward_parts(scan, goal)
+        both = model.training_output(scan, goal)
+    assert estimate.shape == (3, 4) and torch.equal(both, torch.cat([speeds, estimate], 1))
+    assert build_model(CONFIGS["task2"]).eval().forward_parts(scan, goal)[1] is None
 
 
 def test_goal_input_is_required_exactly_when_goal_conditioned():
@@ -67,6 +87,7 @@ def test_goal_input_is_required_exactly_when_goal_conditioned():
         {"dropout": -0.1},
         {"goal_conditioned": 1},
         {"goal_join": "fc2"},
+        {"goal_join": "station"},
         {"scan_input": "log"},
     ],
 )

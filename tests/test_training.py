@@ -120,6 +120,27 @@ def test_training_learns_and_writes_its_run_folder(tmp_path, dataset):
     assert "R²" in (out / "README.md").read_text()
 
 
+def test_the_pose_network_learns_where_the_station_is(tmp_path):
+    # The synthetic scans show the station as a blob at the robot's (bearing, range); the pose
+    # loss teaches the network to locate it, and the command is learned through that estimate.
+    ring = write_synthetic_dataset(tmp_path / "ring", runs=60, steps_per_run=16, task="ring_goal")
+    model = ModelConfig("maxpool", goal_conditioned=True, goal_join="pose")
+    config = _config(model=model, max_epochs=6, lr=3e-3)
+    assert config.to_dict()["pose_weight"] == 100.0 and "pose_weight" not in _config().to_dict()
+    path = train(config, ring.path, tmp_path / "run", progress=False, log=lambda _: None)
+    history = load_checkpoint(path).info["history"]
+    errors = [h["val_station_position_error_m"] for h in history]
+    val = load_splits(ring, goal=True, station=True)["validation"]
+    spread = float((val.station[:, :2] - val.station[:, :2].mean(0)).norm(dim=1).median())
+    assert errors[-1] < errors[0] / 2 and errors[-1] < spread / 3
+    assert history[-1]["val_loss"] < history[0]["val_loss"]
+    loaded = load_model(load_checkpoint(path))  # outputs wheel speeds, as every checkpoint's
+    scan, goal, _ = next(val.batches(8))
+    assert loaded(scan, goal).shape == (8, 2)
+    with pytest.raises(ValueError, match="pose_weight"):
+        _config(pose_weight=-1.0)
+
+
 def test_early_stopping_restores_the_best_epochs_weights(tmp_path, dataset):
     config = _config(lr=1e-2, patience=2, max_epochs=40)
     path = train(config, dataset.path, tmp_path / "run", progress=False, log=lambda _: None)

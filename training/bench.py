@@ -19,10 +19,10 @@ from typing import Any
 
 import torch
 
-from training.config import RECIPES
+from training.config import RECIPES, TrainConfig
 from training.data import SplitData
 from training.models import PRESETS, SCAN_CHANNELS, SCAN_SIZE, build_model, training_flops
-from training.train import keep_freed_memory, loss_function, train_step
+from training.train import keep_freed_memory, loss_function, train_step, with_pose_loss
 
 DEFAULT_NETWORKS = ("baseline", "maxpool+dropout")  # the paper's experiment 1 pair
 BATCH_SIZE = RECIPES["ours"]["batch_size"]  # what training runs at by default (paper: 2**14)
@@ -54,10 +54,13 @@ def step_times(
         goal=torch.randn(n, 4, generator=generator) if config.goal_conditioned else None,
         target=0.3 * torch.rand(n, 2, generator=generator),
     )
+    loss_fn = loss_function("mse")
+    if config.estimates_pose:  # the station's pose after the command, as training has it
+        data.target = torch.cat([data.target, torch.randn(n, 4, generator=generator)], 1)
+        loss_fn = with_pose_loss(loss_fn, TrainConfig().pose_weight)
     model = build_model(config).train()
     model.use_fast_path = fast
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    loss_fn = loss_function("mse")
     times: list[float] = []
     batches = data.batches(batch_size, generator)
     while len(times) < warmup + steps:

@@ -16,6 +16,7 @@ from marxbot_mj.episode import EpisodeConfig
 from marxbot_mj.runs import INITIAL_POSES
 
 ARCHS = ("baseline", "maxpool")
+GOAL_JOINS = ("fc1", "every", "pose")  # training.models.ScanNet: where the goal joins
 SCAN_INPUTS = ("distance", "inverse")  # training.models.ScanNet: the range channel's transform
 LOSSES = ("mse", "smooth_l1", "asinh")  # asinh: training.targets.asinh_loss
 DEVICES = ("auto", "cpu", "cuda")
@@ -51,7 +52,10 @@ class ModelConfig:
     goal_join: str = field(
         default="fc1",
         metadata={"help": "where the goal joins a goal-conditioned network: fc1 (the paper), "
-                  "or every fully connected layer", "choices": ("fc1", "every")},
+                  "every fully connected layer, or pose (ours): the network estimates the "
+                  "station's pose in the robot frame from the scan (trained against the true "
+                  "one), turns the goal into the robot frame with it, and an MLP maps both to "
+                  "the wheel speeds", "choices": GOAL_JOINS},
     )  # fmt: skip
     scan_input: str = field(
         default="distance",
@@ -71,8 +75,10 @@ class ModelConfig:
             raise ValueError(f"dropout must be a probability in [0, 1), got {self.dropout!r}")
         if not isinstance(self.goal_conditioned, bool):
             raise ValueError(f"goal_conditioned must be a bool, got {self.goal_conditioned!r}")
-        if self.goal_join not in ("fc1", "every"):
-            raise ValueError(f"unknown goal_join {self.goal_join!r}; choose fc1 or every")
+        if self.goal_join not in GOAL_JOINS:
+            raise ValueError(
+                f"unknown goal_join {self.goal_join!r}; choose one of {', '.join(GOAL_JOINS)}"
+            )
         if self.scan_input not in SCAN_INPUTS:
             raise ValueError(
                 f"unknown scan_input {self.scan_input!r}; choose one of {', '.join(SCAN_INPUTS)}"
@@ -84,9 +90,14 @@ class ModelConfig:
             self.arch
             + ("+dropout" if self.dropout else "")
             + ("+goal" if self.goal_conditioned else "")
-            + ("@every" if self.goal_conditioned and self.goal_join == "every" else "")
+            + (f"@{self.goal_join}" if self.goal_conditioned and self.goal_join != "fc1" else "")
             + ("+inverse" if self.scan_input == "inverse" else "")
         )
+
+    @property
+    def estimates_pose(self) -> bool:
+        """Whether the network estimates the station's pose (and is trained against it)."""
+        return self.goal_conditioned and self.goal_join == "pose"
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -164,6 +175,12 @@ class TrainConfig:
             "choices": LOSSES,
         },
     )
+    pose_weight: float = field(
+        default=100.0,  # 30: 23 % docking in Task 2, 100: 37 % (docs/TRAINING.md)
+        metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
+                  "the weight of that estimate's MSE (x, y in m; cos, sin) beside the command's "
+                  "loss"},
+    )  # fmt: skip
     lr: float | None = field(
         default=None, metadata=_from_recipe("lr", "Adam's (peak) learning rate")
     )
@@ -221,6 +238,11 @@ class TrainConfig:
                 raise ValueError(f"{name} must be a number, got {value!r}")
             if not math.isfinite(value) or (low is not None and not value > low):
                 raise ValueError(f"{name} must be a finite number > {low}, got {value}")
+        weight = self.pose_weight
+        if isinstance(weight, bool) or not isinstance(weight, int | float) or not weight >= 0:
+            raise ValueError(f"pose_weight must be a number >= 0, got {weight!r}")
+        if not math.isfinite(weight):
+            raise ValueError(f"pose_weight must be finite, got {weight}")
         if not 0 <= self.warmup < 1:
             raise ValueError(f"warmup must be a fraction in [0, 1), got {self.warmup}")
         for name in ("batch_size", "max_epochs", "patience"):
@@ -237,7 +259,10 @@ class TrainConfig:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; choose one of {choices}")
 
     def to_dict(self) -> dict[str, Any]:
-        return {**asdict(self), "model": self.model.to_dict()}  # its own rule for old keys
+        data = {**asdict(self), "model": self.model.to_dict()}  # its own rule for old keys
+        if not self.model.estimates_pose:  # no pose loss: configs as written before the option
+            del data["pose_weight"]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:

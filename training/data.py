@@ -32,6 +32,7 @@ class SplitData(torch.utils.data.Dataset):
     goal: torch.Tensor | None
     target: torch.Tensor
     position_error: np.ndarray | None = None  # (N,) m from the goal, for scores by distance
+    station: torch.Tensor | None = None  # (N, 4) the station's true pose in the robot frame
 
     def __len__(self) -> int:
         return self.target.shape[0]
@@ -42,7 +43,10 @@ class SplitData(torch.utils.data.Dataset):
 
     def to(self, device: torch.device | str) -> SplitData:
         goal = None if self.goal is None else self.goal.to(device)
-        return SplitData(self.scan.to(device), goal, self.target.to(device), self.position_error)
+        station = None if self.station is None else self.station.to(device)
+        return SplitData(
+            self.scan.to(device), goal, self.target.to(device), self.position_error, station
+        )
 
     def batches(
         self,
@@ -87,6 +91,14 @@ def goal_features(goal_pose: np.ndarray) -> np.ndarray:
     return goal_observation(np.asarray(goal_pose, dtype=np.float64))
 
 
+def station_in_robot_frame(robot_pose: np.ndarray) -> np.ndarray:
+    """(N, 3) robot x, y, heading in the station frame -> (N, 4) float32: the station's origin
+    in the robot frame, x, y (m), cos and sin of its heading there."""
+    x, y, heading = np.asarray(robot_pose, dtype=np.float64).T
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([-(c * x + s * y), s * x - c * y, c, -s], axis=1).astype(np.float32)
+
+
 def open_dataset(data_dir: str | Path) -> Dataset:
     """`Dataset.open` with the errors a user can cause named, each with its fix."""
     path = Path(data_dir)
@@ -109,10 +121,12 @@ def load_splits(
     goal: bool,
     target: str = "expert_command_clamped",
     splits: Sequence[str] = SPLITS,
+    station: bool = False,
 ) -> dict[str, SplitData]:
     """Each split in memory, the datasets' rows one after another (DAgger aggregates the rounds'
     datasets this way; each keeps its own split by run). `goal`: include the network's goal
-    input (Task 2 networks)."""
+    input (Task 2 networks); `station`: the station's true pose in the robot frame (what a
+    network that estimates it is trained against)."""
     if target not in TARGETS:
         raise DataError(f"unknown target {target!r}; choose one of {TARGETS}")
     if isinstance(datasets, Dataset | str | Path):
@@ -125,6 +139,7 @@ def load_splits(
             raise DataError(str(error)) from None
     keys = ["scan_distance", "scan_colour", "position_error", target]
     keys += ["goal_pose"] if goal else []
+    keys += ["robot_pose"] if station else []
     result = {}
     for split in splits:
         parts = [dataset.steps(split, keys) for dataset in opened]
@@ -137,6 +152,9 @@ def load_splits(
             goal=torch.from_numpy(goal_features(steps["goal_pose"])) if goal else None,
             target=torch.from_numpy(np.asarray(steps[target], dtype=np.float32)),
             position_error=steps["position_error"],
+            station=torch.from_numpy(station_in_robot_frame(steps["robot_pose"]))
+            if station
+            else None,
         )
     return result
 
@@ -190,7 +208,10 @@ def write_synthetic_dataset(
     steps = {
         "scan_distance": scan_distance,
         "scan_colour": colour,
-        "robot_pose": np.zeros((n, 3)),
+        # Facing +x with the blob at the station's origin, so the scan shows the station's pose.
+        "robot_pose": np.stack(
+            [-distance * np.cos(bearing), -distance * np.sin(bearing), zeros], 1
+        ),
         "goal_pose": goal,
         "expert_command": command.astype(np.float32),
         "expert_command_clamped": clamped.astype(np.float32),

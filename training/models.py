@@ -29,6 +29,11 @@ SCAN_SIZE = 180  # rays over 360°
 GOAL_SIZE = 4  # x, y, cos yaw, sin yaw (ours; the original fed raw x, y, yaw)
 OUTPUT_SIZE = 2  # left, right wheel speed, m/s
 HIDDEN = (128, 128)  # fc1, fc2 widths (paper)
+# goal_join "pose" (ours): fc2 -> the station's pose in the robot frame (x, y m, cos, sin of its
+# heading); with the goal it gives the goal in the robot frame, and a control MLP (the oracle's
+# widths, training.oracle) maps both to the wheel speeds.
+POSE_SIZE = 4
+CONTROL_HIDDEN = (256, 256, 128)
 
 # (out channels, kernel, stride) per conv; padding kernel // 2, circular (paper's table)
 CONVS: dict[str, tuple[tuple[int, int, int], ...]] = {
@@ -45,11 +50,26 @@ PRESETS = {
     "maxpool": ModelConfig("maxpool"),
     "maxpool+dropout": ModelConfig("maxpool", dropout=0.5),
     "task2": ModelConfig("maxpool", dropout=0.5, goal_conditioned=True),
+    "task2@pose": ModelConfig("maxpool", goal_conditioned=True, goal_join="pose"),
 }
 
 
+def robot_frame(station: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """(N, 8): the goal and the station's origin pose in the robot frame, from the station's
+    pose in the robot frame (N, 4: x, y, cos, sin; the heading's cos and sin are normalised)
+    and the goal in the station frame (N, 4: x, y, cos, sin)."""
+    x, y, c, s = station.unbind(1)
+    norm = torch.sqrt(c * c + s * s).clamp_min(1e-3)
+    c, s = c / norm, s / norm
+    gx, gy, gc, gs = goal.unbind(1)
+    goal_in_robot = [x + c * gx - s * gy, y + s * gx + c * gy, c * gc - s * gs, s * gc + c * gs]
+    return torch.stack([*goal_in_robot, x, y, c, s], 1)
+
+
 class ScanNet(nn.Module):
-    """BatchNorm1d(4) -> circular 1-D convs (+ max pool) -> fc 128 -> fc 128 -> fc 2."""
+    """BatchNorm1d(4) -> circular 1-D convs (+ max pool) -> fc 128 -> fc 128 -> fc 2; with
+    goal_join "pose", fc 128 -> the station's pose (4) -> with the goal, robot_frame() (8) ->
+    fc 256 -> fc 256 -> fc 128 -> fc 2."""
 
     def __init__(self, config: ModelConfig):
         super().__init__()
@@ -72,7 +92,15 @@ class ScanNet(nn.Module):
         goal = goal_columns(config)
         self.fc1 = nn.Linear(channels * length + goal[0], HIDDEN[0])
         self.fc2 = nn.Linear(HIDDEN[0] + goal[1], HIDDEN[1])
-        self.fc3 = nn.Linear(HIDDEN[1] + goal[2], OUTPUT_SIZE)
+        self.estimates_pose = config.estimates_pose
+        if self.estimates_pose:
+            self.pose = nn.Linear(HIDDEN[1], POSE_SIZE)
+            sizes = (2 * POSE_SIZE, *CONTROL_HIDDEN)
+            self.control = nn.ModuleList(
+                nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True)
+            )
+        last = CONTROL_HIDDEN[-1] if self.estimates_pose else HIDDEN[1] + goal[2]
+        self.fc3 = nn.Linear(last, OUTPUT_SIZE)
         self.dropout = nn.Dropout(config.dropout)
         # The CPU path; switch off to run the reference modules (the tests compare the two).
         self.use_fast_path = True
@@ -106,6 +134,20 @@ class ScanNet(nn.Module):
         )
 
     def forward(self, scan: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
+        """Wheel speeds (B, 2), m/s."""
+        return self.forward_parts(scan, goal)[0]
+
+    def training_output(self, scan: torch.Tensor, goal: torch.Tensor | None) -> torch.Tensor:
+        """What the training loss sees: the wheel speeds, and where the network estimates the
+        station's pose, that estimate after them (B, 2 + 4)."""
+        speeds, station = self.forward_parts(scan, goal)
+        return speeds if station is None else torch.cat([speeds, station], 1)
+
+    def forward_parts(
+        self, scan: torch.Tensor, goal: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Wheel speeds (B, 2), and for goal_join "pose" the station's pose in the robot frame
+        that the network estimated from the scan (B, 4; None for the other networks)."""
         if scan.dim() != 3 or scan.shape[1:] != (SCAN_CHANNELS, SCAN_SIZE):
             raise ValueError(
                 f"scan must be (B, {SCAN_CHANNELS}, {SCAN_SIZE}), got {tuple(scan.shape)}"
@@ -126,14 +168,20 @@ class ScanNet(nn.Module):
         else:
             feats = self.features(scan).flatten(1)
         h = torch.addmm(bias, feats, scan_weight.t())
-        if goal is not None:
+        if goal_columns(self.config)[0]:
             h = torch.addmm(h, goal, weight[:, channels * length :].t())
         h = self.dropout(F.relu(h))
         if self.config.goal_join == "every":
             h = self.dropout(F.relu(self.fc2(torch.cat([h, goal], 1))))
-            return self.fc3(torch.cat([h, goal], 1))
+            return self.fc3(torch.cat([h, goal], 1)), None
         h = self.dropout(F.relu(self.fc2(h)))
-        return self.fc3(h)
+        if not self.estimates_pose:
+            return self.fc3(h), None
+        station = self.pose(h)
+        h = robot_frame(station, goal)
+        for layer in self.control:
+            h = F.relu(layer(h))
+        return self.fc3(h), station
 
 
 def total_stride(config: ModelConfig) -> int:
@@ -166,12 +214,18 @@ def forward_macs(config: ModelConfig) -> dict[str, int]:
     outputs = (*HIDDEN, OUTPUT_SIZE)
     for index in range(3):
         macs[f"fc{index + 1}"] = (inputs[index] + goal_columns(config)[index]) * outputs[index]
+    if config.estimates_pose:
+        macs["pose"] = HIDDEN[1] * POSE_SIZE
+        sizes = (2 * POSE_SIZE, *CONTROL_HIDDEN)
+        for index, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+            macs[f"control{index + 1}"] = a * b
+        macs["fc3"] = CONTROL_HIDDEN[-1] * OUTPUT_SIZE
     return macs
 
 
 def goal_columns(config: ModelConfig) -> tuple[int, int, int]:
     """Goal inputs of fc1, fc2, fc3."""
-    if not config.goal_conditioned:
+    if not config.goal_conditioned or config.estimates_pose:  # the pose join: robot_frame()
         return (0, 0, 0)
     return (GOAL_SIZE, GOAL_SIZE, GOAL_SIZE) if config.goal_join == "every" else (GOAL_SIZE, 0, 0)
 

@@ -24,7 +24,8 @@ import numpy as np
 import torch
 
 from marxbot_mj.scores import command_scores, scores_by_band
-from training.data import open_dataset
+from training.data import goal_features, open_dataset, station_in_robot_frame
+from training.models import robot_frame
 
 HIDDEN = (256, 256, 128)
 KEYS = ["robot_pose", "goal_pose", "expert_command_clamped", "position_error"]
@@ -32,14 +33,10 @@ KEYS = ["robot_pose", "goal_pose", "expert_command_clamped", "position_error"]
 
 def relative_poses(robot_pose: np.ndarray, goal_pose: np.ndarray) -> np.ndarray:
     """(N, 8): the goal (x, y, cos, sin of its heading) and the station's origin pose in the
-    robot frame."""
-    x, y, heading = robot_pose.T
-    c, s = np.cos(heading), np.sin(heading)
-    dx, dy = goal_pose[:, 0] - x, goal_pose[:, 1] - y
-    relative_heading = goal_pose[:, 2] - heading
-    goal = [c * dx + s * dy, -s * dx + c * dy, np.cos(relative_heading), np.sin(relative_heading)]
-    station = [-(c * x + s * y), s * x - c * y, c, -s]
-    return np.stack(goal + station, axis=1).astype(np.float32)
+    robot frame (`training.models.robot_frame`, here from the true poses)."""
+    station = torch.from_numpy(station_in_robot_frame(robot_pose))
+    goal = torch.from_numpy(goal_features(goal_pose))
+    return robot_frame(station, goal).numpy()
 
 
 def oracle_fit(

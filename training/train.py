@@ -44,6 +44,19 @@ def loss_function(
     return {"mse": F.mse_loss, "smooth_l1": F.smooth_l1_loss}[name]
 
 
+def with_pose_loss(
+    loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], weight: float
+) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """`loss_fn` on the command (the first 2 columns) plus `weight` times the MSE of the
+    station's estimated pose (the 4 after them: `ScanNet.training_output`)."""
+
+    def loss(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        pose = F.mse_loss(prediction[:, 2:], target[:, 2:])
+        return loss_fn(prediction[:, :2], target[:, :2]) + weight * pose
+
+    return loss
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda, but torch sees no CUDA device; use --device cpu or auto")
@@ -73,7 +86,7 @@ def keep_freed_memory() -> bool:
 def train_step(model, optimizer, loss_fn, scan, goal, target) -> float:
     """One Adam step on one batch; returns the batch's loss. (The benchmark times this.)"""
     optimizer.zero_grad(set_to_none=True)
-    loss = loss_fn(model(scan, goal), target)
+    loss = loss_fn(model.training_output(scan, goal), target)
     loss.backward()
     optimizer.step()
     return float(loss.detach())
@@ -197,7 +210,10 @@ def train(
     device = resolve_device(config.device)
     dirs = data_dir if isinstance(data_dir, list | tuple) else [data_dir]
     datasets = [open_dataset(d) for d in dirs]
-    splits = load_splits(datasets, goal=config.model.goal_conditioned, target=config.target)
+    pose = config.model.estimates_pose
+    splits = load_splits(
+        datasets, goal=config.model.goal_conditioned, target=config.target, station=pose
+    )
     identity = _dataset_identity(datasets)
     ckpt_file = out / "checkpoint.safetensors"
     if device.type == "cpu":
@@ -271,9 +287,13 @@ def train(
         config_text = {**info, "format": RUN_FORMAT, "data_dir": [str(d) for d in dirs]}
         (out / "config.json").write_text(json.dumps(config_text, indent=2))
         loss_fn = loss_function(config.loss, scale)
+        train_loss_fn = with_pose_loss(loss_fn, config.pose_weight) if pose else loss_fn
         train_data = splits["train"].to(device)
         val_data = splits["validation"].to(device)
-        z_train = scale.to_z(train_data.target).contiguous()
+        z_train = scale.to_z(train_data.target)
+        if pose:  # the station's true pose, after the command, for the pose loss
+            z_train = torch.cat([z_train, train_data.station.to(z_train)], 1)
+        z_train = z_train.contiguous()
         z_val = scale.to_z(val_data.target).contiguous()
         total_steps = steps_per_epoch * config.max_epochs
         bar = tqdm(
@@ -292,7 +312,7 @@ def train(
             for scan, goal, target in train_data.batches(config.batch_size, shuffle, z_train):
                 for group in optimizer.param_groups:
                     group["lr"] = learning_rate(config, step, total_steps)
-                loss = train_step(model, optimizer, loss_fn, scan, goal, target)
+                loss = train_step(model, optimizer, train_loss_fn, scan, goal, target)
                 step += 1
                 if not math.isfinite(loss):
                     batch = step - (epoch - 1) * steps_per_epoch
@@ -356,12 +376,16 @@ def train(
 
 @torch.inference_mode()
 def _validate(model, data, z_target, scale: TargetScale, loss_fn, config: TrainConfig):
-    """Validation loss (in the trained scale) and the R² scores of the wheel-speed predictions."""
+    """Validation loss of the command (in the trained scale), the R² scores of the wheel-speed
+    predictions and, where the network estimates the station's pose, that estimate's median
+    position error (m)."""
     from training.metrics import regression_metrics
 
     model.eval()
-    predictions = [model(scan, goal) for scan, goal, _ in data.batches(config.batch_size * 16)]
-    z = torch.cat(predictions)
+    parts = [
+        model.forward_parts(scan, goal) for scan, goal, _ in data.batches(config.batch_size * 16)
+    ]
+    z = torch.cat([speeds for speeds, _ in parts])
     loss = float(loss_fn(z, z_target))
     metrics = regression_metrics(scale.to_wheels(z).cpu().numpy(), data.target.cpu().numpy())
     scores = {
@@ -369,6 +393,10 @@ def _validate(model, data, z_target, scale: TargetScale, loss_fn, config: TrainC
         for quantity in ("linear_velocity", "angular_velocity")
         for key in ("r2", "r2_original")
     }
+    if parts[0][1] is not None:
+        station = torch.cat([estimate for _, estimate in parts])
+        error = (station[:, :2] - data.station[:, :2].to(station)).norm(dim=1)
+        scores["val_station_position_error_m"] = float(error.median())
     return loss, scores
 
 
@@ -379,5 +407,6 @@ __all__ = [
     "keep_freed_memory",
     "resolve_device",
     "loss_function",
+    "with_pose_loss",
     "TrainingError",
 ]

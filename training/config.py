@@ -176,7 +176,7 @@ class TrainConfig:
         },
     )
     pose_weight: float = field(
-        default=100.0,  # 30: 23 % docking in Task 2, 100: 37 % (docs/TRAINING.md)
+        default=100.0,  # Task 2 docking: 30 -> 23 %, 100 -> 37 % (docs/results/README.md)
         metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
                   "the weight of that estimate's MSE (x, y in m; cos, sin) beside the command's "
                   "loss"},

@@ -134,11 +134,48 @@ def test_the_pose_network_learns_where_the_station_is(tmp_path):
     spread = float((val.station[:, :2] - val.station[:, :2].mean(0)).norm(dim=1).median())
     assert errors[-1] < errors[0] / 2 and errors[-1] < spread / 3
     assert history[-1]["val_loss"] < history[0]["val_loss"]
+    fit = load_checkpoint(path).info["control_fit"]  # the head refitted on the true poses
+    assert fit["epochs"] == 30 and math.isfinite(fit["val_loss"])
+    said = []
+    train(config, ring.path, tmp_path / "run", progress=False, log=said.append)
+    assert not any("fitting the control head" in line for line in said)  # done once
+    train(
+        _config(model=model, max_epochs=6, lr=3e-3, control_epochs=2),
+        ring.path,
+        tmp_path / "run",
+        progress=False,
+        log=said.append,
+    )
+    assert load_checkpoint(path).info["control_fit"]["epochs"] == 2  # refitted as now asked
     loaded = load_model(load_checkpoint(path))  # outputs wheel speeds, as every checkpoint's
     scan, goal, _ = next(val.batches(8))
     assert loaded(scan, goal).shape == (8, 2)
     with pytest.raises(ValueError, match="pose_weight"):
         _config(pose_weight=-1.0)
+    with pytest.raises(ValueError, match="control_epochs"):
+        _config(control_epochs=-1)
+
+
+def test_the_control_head_refits_to_commands_of_the_true_poses():
+    from training.control_fit import mlp_forward, refit_control
+    from training.models import robot_frame
+
+    torch.manual_seed(0)
+    model = build_model(ModelConfig("maxpool", goal_conditioned=True, goal_join="pose"))
+    angle = torch.rand(512) * 6.28
+    station = torch.stack([torch.randn(512), torch.randn(512), angle.cos(), angle.sin()], 1)
+    goal = torch.cat([torch.randn(512, 2), torch.ones(512, 1), torch.zeros(512, 1)], 1)
+    x = robot_frame(station, goal)
+    z = torch.stack([x[:, 0] - 0.5 * x[:, 1], x[:, 1].tanh()], 1)  # a command of the poses
+
+    def error() -> float:
+        with torch.no_grad():
+            return float(((mlp_forward([*model.control, model.fc3], x) - z) ** 2).mean())
+
+    before, frozen = error(), model.fc1.weight.clone()
+    refit_control(model, station, goal, z, epochs=20, seed=0)
+    assert error() < min(0.05, before / 10)
+    assert torch.equal(model.fc1.weight, frozen)  # perception untouched
 
 
 def test_early_stopping_restores_the_best_epochs_weights(tmp_path, dataset):
@@ -441,3 +478,20 @@ def test_driving_from_true_poses_docks_with_the_experts_law_and_not_standing_sti
     stands = drive_from_true_poses(lambda r, g: np.zeros((len(r), 2)), episode, runs=6, seed=3)
     assert follows["success_docking"] == 1.0 and follows["final_position_error_m_median"] < 0.002
     assert stands["success_docking"] == 0.0 and stands["final_position_error_m_median"] > 0.1
+    # Seeing the station 5 cm off (per axis, per run), the expert's law docks at the wrong place.
+    misled = drive_from_true_poses(
+        lambda r, g: expert(r, g)[1], episode, runs=6, seed=3, station_error=(0.05, 0.0)
+    )
+    assert misled["success_docking"] < 0.5 and misled["final_position_error_m_median"] > 0.02
+    assert misled["station_error_sigma_m"] == 0.05
+
+
+def test_a_station_seen_turned_puts_the_robot_turned_about_the_station():
+    from training.oracle import misperceived
+
+    pose = np.array([[0.3, -0.7, 1.1], [1.0, 0.0, 0.0]])
+    np.testing.assert_allclose(misperceived(pose, np.zeros((2, 3))), pose, atol=1e-6)
+    # The station seen turned +10° in the robot frame: the robot seems turned -10° about it.
+    seen = misperceived(pose[1:], np.array([[0.0, 0.0, np.radians(10)]]))
+    turn = np.radians(-10)
+    np.testing.assert_allclose(seen[0], [np.cos(turn), np.sin(turn), turn], atol=1e-6)

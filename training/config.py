@@ -25,7 +25,8 @@ DEVICES = ("auto", "cpu", "cuda")
 TARGETS = ("expert_command_clamped", "applied_command", "expert_command")
 GOAL_TASKS = ("ring_goal",)  # tasks whose goal varies between runs: the network must see it
 # Fields of a run that may differ when it is resumed (a longer run, another machine).
-RESUMABLE_CHANGES = ("max_epochs", "device")
+# control_epochs: only the refit of a pose network's control head after training depends on it.
+RESUMABLE_CHANGES = ("max_epochs", "device", "control_epochs")
 
 
 def _positive_int(name: str, value: object) -> None:
@@ -181,6 +182,13 @@ class TrainConfig:
                   "the weight of that estimate's MSE (x, y in m; cos, sin) beside the command's "
                   "loss"},
     )  # fmt: skip
+    control_epochs: int = field(
+        default=30,  # the oracle's MLP: 10 epochs dock 63 %, 30 dock 91 % (docs/results/README.md)
+        metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
+                  "after training, its control head is re-initialised and fitted this many "
+                  "epochs on the true poses (training.control_fit); 0 keeps the jointly "
+                  "trained head"},
+    )  # fmt: skip
     lr: float | None = field(
         default=None, metadata=_from_recipe("lr", "Adam's (peak) learning rate")
     )
@@ -247,6 +255,9 @@ class TrainConfig:
             raise ValueError(f"warmup must be a fraction in [0, 1), got {self.warmup}")
         for name in ("batch_size", "max_epochs", "patience"):
             _positive_int(name, getattr(self, name))
+        epochs = self.control_epochs
+        if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 0:
+            raise ValueError(f"control_epochs must be an integer >= 0, got {epochs!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         for name, choices in (
@@ -261,7 +272,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         data = {**asdict(self), "model": self.model.to_dict()}  # its own rule for old keys
         if not self.model.estimates_pose:  # no pose loss: configs as written before the option
-            del data["pose_weight"]
+            del data["pose_weight"], data["control_epochs"]
         return data
 
     @classmethod

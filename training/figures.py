@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +62,8 @@ def _save(fig: plt.Figure, path: str | Path) -> Path:
 
 
 def plot_rounds(rounds: list[dict[str, Any]], path: str | Path) -> Path:
-    """DAgger: docking and strict success, and the median final error, after each round."""
+    """DAgger: docking and strict success, and the median final error (position; heading
+    where the rounds record it), after each round."""
     rounds = sorted(rounds, key=lambda r: r["round"])
     k = [r["round"] for r in rounds]
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
@@ -70,12 +72,21 @@ def plot_rounds(rounds: list[dict[str, Any]], path: str | Path) -> Path:
     left.set_ylabel("closed-loop success (%)")
     left.set_ylim(0, 100)
     errors = [1000 * r["final_position_error_m"] for r in rounds]
-    right.plot(k, errors, "o-")
+    right.plot(k, errors, "o-", label="position")
     if max(errors) > 10 * min(errors):  # a collapse spans decades; else a linear axis from 0
         right.set_yscale("log")
     else:
         right.set_ylim(0, 1.1 * max(errors))
     right.set_ylabel("median final position error (mm)")
+    if all("final_heading_error_rad" in r for r in rounds):  # rounds written before lack it
+        turned = right.twinx()
+        heading = [math.degrees(r["final_heading_error_rad"]) for r in rounds]
+        turned.plot(k, heading, "s--", color="tab:red", label="heading")
+        turned.set_ylim(0, 1.1 * max(max(heading), 1.0))
+        turned.set_ylabel("median final heading error (°)", color="tab:red")
+        right.legend(
+            [*right.get_lines(), *turned.get_lines()], ["position", "heading"], loc="center left"
+        )
     for ax in (left, right):
         ax.set_xlabel("DAgger round (0: expert data only)")
         ax.set_xticks(k)

@@ -30,8 +30,8 @@ GOAL_SIZE = 4  # x, y, cos yaw, sin yaw (ours; the original fed raw x, y, yaw)
 OUTPUT_SIZE = 2  # left, right wheel speed, m/s
 HIDDEN = (128, 128)  # fc1, fc2 widths (paper)
 # goal_join "pose" (ours): fc2 -> the station's pose in the robot frame (x, y m, cos, sin of its
-# heading); with the goal it gives the goal in the robot frame, and a control MLP (the oracle's
-# widths, training.oracle) maps both to the wheel speeds.
+# heading); with the goal it gives the goal in the robot frame, and a control MLP (also the
+# oracle's, training.oracle, fitted on the true poses) maps both to the wheel speeds.
 POSE_SIZE = 4
 CONTROL_HIDDEN = (256, 256, 128)
 
@@ -92,14 +92,13 @@ class ScanNet(nn.Module):
         goal = goal_columns(config)
         self.fc1 = nn.Linear(channels * length + goal[0], HIDDEN[0])
         self.fc2 = nn.Linear(HIDDEN[0] + goal[1], HIDDEN[1])
-        self.estimates_pose = config.estimates_pose
-        if self.estimates_pose:
+        if config.estimates_pose:
             self.pose = nn.Linear(HIDDEN[1], POSE_SIZE)
             sizes = (2 * POSE_SIZE, *CONTROL_HIDDEN)
             self.control = nn.ModuleList(
                 nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True)
             )
-        last = CONTROL_HIDDEN[-1] if self.estimates_pose else HIDDEN[1] + goal[2]
+        last = CONTROL_HIDDEN[-1] if config.estimates_pose else HIDDEN[1] + goal[2]
         self.fc3 = nn.Linear(last, OUTPUT_SIZE)
         self.dropout = nn.Dropout(config.dropout)
         # The CPU path; switch off to run the reference modules (the tests compare the two).
@@ -175,7 +174,7 @@ class ScanNet(nn.Module):
             h = self.dropout(F.relu(self.fc2(torch.cat([h, goal], 1))))
             return self.fc3(torch.cat([h, goal], 1)), None
         h = self.dropout(F.relu(self.fc2(h)))
-        if not self.estimates_pose:
+        if not self.config.estimates_pose:
             return self.fc3(h), None
         station = self.pose(h)
         h = robot_frame(station, goal)

@@ -16,7 +16,8 @@ from training.config import ModelConfig
 from training.evaluate import headline
 
 KEEP_INFO = ("model", "train", "dataset", "normalisation", "target_scale", "best_epoch",
-             "best_val_loss", "stopped", "parameters", "versions", "init_from")  # fmt: skip
+             "best_val_loss", "stopped", "parameters", "versions", "init_from",
+             "control_fit")  # fmt: skip
 
 
 def release(
@@ -112,6 +113,7 @@ def _card(
         f"{train['schedule']} over {train['max_epochs']} epochs, targets {train['target']} "
         f"standardised as {train['normalise']}, loss {train['loss']}, seed {train['seed']}); "
         f"best epoch {info.get('best_epoch')} of {len(info.get('history', []))}.",
+        *_control_fit(info),
         *[f"* {note}" for note in notes],
         "",
         "## Reproduce",
@@ -179,3 +181,14 @@ def summary(evaluations: list[dict]) -> dict[str, Any]:
         values = [get(m) for m in rows]
         out[key] = {"mean": sum(values) / len(values), "min": min(values), "max": max(values)}
     return out
+
+
+def _control_fit(info: dict) -> list[str]:
+    """The card's line on a pose network's control head refitted on the true poses."""
+    fit = info.get("control_fit")
+    if not fit:
+        return []
+    return [
+        f"* Control head: re-initialised and fitted {fit['epochs']} epochs on the true poses "
+        f"after training (`--control-epochs`; {fit['seconds']:.0f} s)."
+    ]

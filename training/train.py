@@ -27,6 +27,7 @@ from tqdm import tqdm
 from marxbot_mj.episode import EpisodeConfig
 from training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from training.config import RESUMABLE_CHANGES, TrainConfig
+from training.control_fit import refit_control
 from training.data import channel_stats, load_splits, open_dataset
 from training.models import build_model, parameter_count
 from training.run_report import report
@@ -235,11 +236,12 @@ def train(
         shuffle = torch.Generator(device=device).manual_seed(config.seed + 1)
         optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
         state = {"history": [], "best_epoch": 0, "best_val_loss": math.inf, "stopped": None}
+        state["control_fit"] = None  # a pose network's refitted control head: its record
         best = scale.folded(_clone_state(model))
         if ckpt_file.exists() and not overwrite:
             ckpt = load_checkpoint(ckpt_file)
             _check_resumable(ckpt.info, config, identity, out)
-            state = {k: ckpt.info[k] for k in state}
+            state = {k: ckpt.info.get(k, state[k]) for k in state}
             scale = TargetScale(config.normalise, state=ckpt.info["target_scale"])
             best = ckpt.model
             model.load_state_dict(ckpt.last)
@@ -251,6 +253,7 @@ def train(
             shuffle.set_state(ckpt.rng["shuffle"])
             if not is_finished(state, config):
                 state["stopped"] = None  # resumed with a larger --max-epochs
+                state["control_fit"] = None
             log(f"resuming {out} after epoch {len(state['history'])}")
         elif init_from is not None:
             model.load_state_dict(scale.unfolded(load_checkpoint(init_from).model))
@@ -365,7 +368,38 @@ def train(
                 f"{seen / seconds:,.0f} samples/s"
             )
         bar.close()
+        last = _clone_state(model)
         model.load_state_dict(best)  # the best epoch's weights, copied, outputting wheel speeds
+        fit = state["control_fit"]
+        if pose and config.control_epochs and (fit or {}).get("epochs") != config.control_epochs:
+            log(f"fitting the control head {config.control_epochs} epochs on the true poses")
+            started = time.perf_counter()
+            refit_control(
+                model,
+                train_data.station,
+                train_data.goal,
+                z_train[:, :2],
+                epochs=config.control_epochs,
+                seed=config.seed,
+                loss_fn=loss_fn,
+            )
+            val_loss, scores = _validate(model, val_data, z_val, scale, loss_fn, config)
+            state["control_fit"] = {
+                "epochs": config.control_epochs,
+                "val_loss": val_loss,
+                **scores,
+                "seconds": time.perf_counter() - started,
+            }
+            best = scale.folded(_clone_state(model))
+            save_checkpoint(
+                ckpt_file,
+                {**info, **state},
+                best,
+                last=last,
+                optimizer=optimizer.state_dict(),
+                rng=_rng_state(shuffle),
+            )
+            model.load_state_dict(best)
         log(
             f"stopped ({state['stopped']}) after epoch {len(state['history'])}; best epoch "
             f"{state['best_epoch']}, validation loss {state['best_val_loss']:.4e}"

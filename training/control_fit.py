@@ -14,6 +14,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from training.models import robot_frame
+
 BATCH_SIZE = 256
 LR = 1e-3
 
@@ -62,8 +64,6 @@ def refit_control(
     """Re-initialise a pose network's control head (its control layers and fc3, from `seed`)
     and fit it on the true poses: `station` (N, 4) in the robot frame, `goal` (N, 4) in the
     station frame, to the commands `z` (N, 2) in the trained scale."""
-    from training.models import robot_frame
-
     layers = [*model.control, model.fc3]
     with torch.random.fork_rng():
         torch.manual_seed(seed)

@@ -28,7 +28,7 @@ from marxbot_mj.expert import ExpertConfig
 from marxbot_mj.station import check_station
 
 TASKS = ("fixed_goal", "ring_goal")
-EXPERTS = ("paper", "clearance", "smooth", "steady", "replanning")
+EXPERTS = ("paper", "clearance", "smooth", "steady", "replanning", "aligning")
 DEFAULT_EXPERT = "smooth"  # the best: docs/EXPERT.md
 # Experts whose command at a state depends on what they did before it, which a state
 # relabelled by DAgger does not carry (docs/TRAINING.md): the reason why.
@@ -47,16 +47,24 @@ def expert_config(name: str, task: str) -> ExpertConfig:
     hangs on the expert's memory of the stall, which a learner relabelled by DAgger cannot see;
     or 'smooth' that plans afresh from the present pose every control step ('replanning'), so
     that which way it goes round the station depends on where the robot is, not on where the run
-    began: labels a memoryless learner can fit (Task 2).
+    began: labels a memoryless learner can fit (Task 2); or 'replanning' without the back-off
+    and with a near-goal law that barely steers towards the goal's axis ('aligning'): labels
+    that a learner which sees the goal to about a centimetre can follow (Task 2's control head,
+    `--control-expert`).
 
     The paper's and 'clearance' use the reverse gear in Task 1 only, as the paper did.
     """
     if name not in EXPERTS:
         raise ValueError(f"unknown expert {name!r}: choose one of {', '.join(EXPERTS)}")
-    if name in ("smooth", "steady", "replanning"):
+    if name in ("smooth", "steady", "replanning", "aligning"):
         from marxbot_mj.smooth import smooth_config
 
-        return smooth_config(task, back_off=name != "steady", replan_every=name == "replanning")
+        return smooth_config(
+            task,
+            back_off=name in ("smooth", "replanning"),
+            replan_every=name in ("replanning", "aligning"),
+            aligning=name == "aligning",
+        )
     fixed = task == "fixed_goal"
     ours = name == "clearance" and fixed
     return ExpertConfig(reverse_gear=fixed, detour=ours, reverse_when_facing=ours)
@@ -125,7 +133,9 @@ class EpisodeConfig:
             "help": "the omniscient expert: the paper's law, ours that detours round the "
             "station (Task 1), or ours that plans round it, stops at the goal and searches on "
             "a blank scan ('smooth'); without the back-off ('steady'); or 'smooth' planning "
-            "afresh every step ('replanning', for learners on Task 2): docs/EXPERT.md",
+            "afresh every step ('replanning', for learners on Task 2), that without the "
+            "back-off and barely steering to the goal's axis near it ('aligning', for a "
+            "learner's control head): docs/EXPERT.md",
             "choices": EXPERTS,
         },
     )

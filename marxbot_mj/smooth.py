@@ -96,15 +96,27 @@ class SmoothExpertConfig(ExpertConfig):
         return SmoothExpert
 
 
-def smooth_config(task: str, back_off: bool = True, replan_every: int = 0) -> SmoothExpertConfig:
+# The near-goal law of the 'aligning' expert: a pursuit look-ahead of 50 cm instead of 1 cm, so
+# that it barely steers towards the goal's axis, and a lean that fades at 3 cm/s instead of 1:
+# the labels of a learner that sees the goal to ~1 cm, which the 1 cm pursuit would steer at
+# offsets it only imagines (docs/results/README.md, "Labels a learner's noise cannot fool").
+ALIGNING = {"lateral_length": 0.5, "steer_speed": 0.03}
+
+
+def smooth_config(
+    task: str, back_off: bool = True, replan_every: int = 0, aligning: bool = False
+) -> SmoothExpertConfig:
     """The 'smooth' expert of a task. Task 1: the 'clearance' law far away, the near-goal law
     with the cavity corridor, the planner where the clearance law would touch the station, the
     search. Task 2: the planner (either gear) and the near-goal law; no search (docs/EXPERT.md:
-    at 200 steps it costs 1.8 % of the ring-goal runs). `replan_every`: PlannerConfig's."""
+    at 200 steps it costs 1.8 % of the ring-goal runs). `replan_every`: PlannerConfig's;
+    `aligning`: the near-goal law with the ALIGNING look-ahead."""
     fixed = task == "fixed_goal"
     near = NearGoalConfig(corridor_start=_ARMS, corridor=C.FIXED_GOAL[0] if fixed else 0.0)
     if not back_off:  # a stall is never detected, so never backed off from
         near = dataclasses.replace(near, stall_lateral=1e9)  # m: never
+    if aligning:
+        near = dataclasses.replace(near, **ALIGNING)
     return SmoothExpertConfig(
         reverse_gear=fixed,
         detour=fixed,

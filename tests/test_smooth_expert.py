@@ -252,6 +252,31 @@ def test_the_replanning_expert_reaches_ring_goals_and_its_command_is_a_function_
     assert not np.allclose(command[far], kept["wheels"][:, steps].reshape(-1, 2)[far])
 
 
+def test_the_aligning_expert_docks_and_barely_steers_at_a_lateral_offset():
+    """'aligning' (a learner's control-head labels) docks ring goals to 2 cm / 5 deg on the
+    unicycle, and 3 cm behind the goal, 1 cm off its axis, it turns a tenth as hard as the
+    1 cm pursuit of 'replanning' (which leans 45 deg there)."""
+    initial, goals = draw_runs("ring_goal", "uniform", 4, 40)
+    aligning = expert_config("aligning", "ring_goal")
+    assert aligning.planner.replan_every == 1 and aligning.near.stall_lateral > 1  # no back-off
+    res = simulate(initial, goals, Expert(aligning), steps=200)
+    x, y, th = goal_frame(res["poses"][:, -1], goals)
+    docked = (np.hypot(x, y) < C.DOCKING_POSITION_TOLERANCE) & (
+        np.abs(th) < C.DOCKING_HEADING_TOLERANCE
+    )
+    assert docked.mean() >= 0.95
+    assert station_distance(res["poses"][..., :2]).min() > C.ROBOT_RADIUS
+    turn = {
+        name: near_goal_law(
+            *np.array([[-0.03], [0.01], [0.0]]), 0.0, expert_config(name, "ring_goal").near
+        )[1]
+        for name in ("aligning", "replanning")
+    }
+    assert abs(turn["replanning"][0]) > 1.0 and abs(turn["aligning"][0]) < 0.1 * abs(
+        turn["replanning"][0]
+    )
+
+
 # --- the search ---
 
 

@@ -135,18 +135,23 @@ def test_the_pose_network_learns_where_the_station_is(tmp_path):
     assert errors[-1] < errors[0] / 2 and errors[-1] < spread / 3
     assert history[-1]["val_loss"] < history[0]["val_loss"]
     fit = load_checkpoint(path).info["control_fit"]  # the head refitted on the true poses
-    assert fit["epochs"] == 30 and math.isfinite(fit["val_loss"])
+    assert fit["epochs"] == 30 and fit["expert"] == "aligning" and math.isfinite(fit["val_loss"])
     said = []
-    train(config, ring.path, tmp_path / "run", progress=False, log=said.append)
+
+    def again(**changes):  # resume the finished run with some control settings changed
+        changed = _config(model=model, max_epochs=6, lr=3e-3, **changes)
+        train(changed, ring.path, tmp_path / "run", progress=False, log=said.append)
+        return load_checkpoint(path).info["control_fit"]
+
+    again()
     assert not any("fitting the control head" in line for line in said)  # done once
-    train(
-        _config(model=model, max_epochs=6, lr=3e-3, control_epochs=2),
-        ring.path,
-        tmp_path / "run",
-        progress=False,
-        log=said.append,
-    )
-    assert load_checkpoint(path).info["control_fit"]["epochs"] == 2  # refitted as now asked
+    assert again(control_epochs=2)["epochs"] == 2  # refitted as now asked
+    with pytest.raises(CheckpointError, match="--control-epochs 0 cannot"):
+        again(control_epochs=0)
+    assert load_checkpoint(path).info["control_fit"]["epochs"] == 2  # and left untouched
+    assert again(control_epochs=2, control_expert="recorded")["expert"] == "recorded"
+    with pytest.raises(ValueError, match="control_expert"):
+        _config(control_expert="oracle")
     loaded = load_model(load_checkpoint(path))  # outputs wheel speeds, as every checkpoint's
     scan, goal, _ = next(val.batches(8))
     assert loaded(scan, goal).shape == (8, 2)
@@ -176,6 +181,27 @@ def test_the_control_head_refits_to_commands_of_the_true_poses():
     refit_control(model, station, goal, z, epochs=20, seed=0)
     assert error() < min(0.05, before / 10)
     assert torch.equal(model.fc1.weight, frozen)  # perception untouched
+
+
+def test_near_goal_commands_are_relabelled_afresh_and_far_ones_kept():
+    from marxbot_mj.episode import expert_config
+    from marxbot_mj.expert import Expert
+    from training.control_fit import relabel_near_goal
+
+    goal = np.array([[0.8, 0.0, 0.0], [0.8, 0.0, 0.0], [0.8, 0.0, 0.0]])
+    # 40 cm away; stalled 5 mm beside the goal (facing it, no distance to go along the heading);
+    # 3 cm behind it
+    robot = np.array([[1.2, 0.3, 1.0], [0.8, 0.005, 0.0], [0.77, 0.0, 0.0]])
+    recorded = np.full((3, 2), 0.123, np.float32)
+    steady = relabel_near_goal(recorded, robot, goal, expert="steady", task="ring_goal")
+    assert np.array_equal(steady[0], recorded[0])  # beyond 15 cm: the dataset's own
+    fresh = Expert(expert_config("steady", "ring_goal"))
+    fresh.reset(2)
+    assert np.array_equal(steady[1:], fresh(robot[1:], goal[1:])[1].astype(np.float32))
+    assert steady[2].sum() > 0  # behind the goal: forward to it
+    # 'smooth' backs off from the stall beside the goal, even with no memory of the run
+    smooth = relabel_near_goal(recorded, robot, goal, expert="smooth", task="ring_goal")
+    assert smooth[1].sum() < 0 and not np.allclose(smooth[1], steady[1])
 
 
 def test_early_stopping_restores_the_best_epochs_weights(tmp_path, dataset):

@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from marxbot_mj.constants import STATIONS
-from marxbot_mj.episode import EpisodeConfig
+from marxbot_mj.episode import EXPERTS, EpisodeConfig
 from marxbot_mj.runs import INITIAL_POSES
 
 ARCHS = ("baseline", "maxpool")
@@ -25,8 +25,9 @@ DEVICES = ("auto", "cpu", "cuda")
 TARGETS = ("expert_command_clamped", "applied_command", "expert_command")
 GOAL_TASKS = ("ring_goal",)  # tasks whose goal varies between runs: the network must see it
 # Fields of a run that may differ when it is resumed (a longer run, another machine).
-# control_epochs: only the refit of a pose network's control head after training depends on it.
-RESUMABLE_CHANGES = ("max_epochs", "device", "control_epochs")
+# control_epochs, control_expert: only the refit of a pose network's control head after training
+# depends on them.
+RESUMABLE_CHANGES = ("max_epochs", "device", "control_epochs", "control_expert")
 
 
 def _positive_int(name: str, value: object) -> None:
@@ -189,6 +190,13 @@ class TrainConfig:
                   "epochs on the true poses (training.control_fit); 0 keeps the jointly "
                   "trained head"},
     )  # fmt: skip
+    control_expert: str = field(
+        default="aligning",  # Task 2 docking: recorded 47.8, steady 52.8, aligning 62.0 % (dev)
+        metadata={"help": "for that refit: whose commands it fits within 15 cm of the goal, "
+                  "where the near-goal law decides; an expert's, computed afresh at each "
+                  "state (a memoryless network can fit them), or 'recorded': the dataset's",
+                  "choices": ("recorded", *EXPERTS)},
+    )  # fmt: skip
     lr: float | None = field(
         default=None, metadata=_from_recipe("lr", "Adam's (peak) learning rate")
     )
@@ -258,6 +266,11 @@ class TrainConfig:
         epochs = self.control_epochs
         if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 0:
             raise ValueError(f"control_epochs must be an integer >= 0, got {epochs!r}")
+        if self.control_expert not in ("recorded", *EXPERTS):
+            raise ValueError(
+                f"unknown control_expert {self.control_expert!r}; choose 'recorded' or one of "
+                f"{', '.join(EXPERTS)}"
+            )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         for name, choices in (
@@ -272,7 +285,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         data = {**asdict(self), "model": self.model.to_dict()}  # its own rule for old keys
         if not self.model.estimates_pose:  # no pose loss: configs as written before the option
-            del data["pose_weight"], data["control_epochs"]
+            del data["pose_weight"], data["control_epochs"], data["control_expert"]
         return data
 
     @classmethod

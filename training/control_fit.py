@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -18,6 +19,9 @@ from training.models import robot_frame
 
 BATCH_SIZE = 256
 LR = 1e-3
+# m from the goal: our experts' near-goal law hands over at 12 cm (docking.NearGoalConfig), so
+# beyond this every one of them commands the same far law
+RELABEL_RADIUS = 0.15
 
 
 def mlp_forward(layers: Sequence[nn.Linear], x: torch.Tensor) -> torch.Tensor:
@@ -72,3 +76,25 @@ def refit_control(
     x = robot_frame(station, goal).detach()
     with torch.enable_grad():
         fit_mlp(layers, x, z, epochs=epochs, seed=seed, loss_fn=loss_fn)
+
+
+def relabel_near_goal(
+    wheels: np.ndarray, robot_pose: np.ndarray, goal_pose: np.ndarray, *, expert: str, task: str
+) -> np.ndarray:
+    """`wheels` (N, 2, clamped m/s) with the rows within RELABEL_RADIUS of the goal replaced by
+    the command of the expert called `expert` there, computed afresh for each state. A
+    memoryless network can fit these: the recorded ones near the goal carry the recording
+    expert's memory (its back-off from a stall). Poses (N, 3) in the station frame."""
+    from marxbot_mj.episode import expert_config
+    from marxbot_mj.expert import Expert
+
+    robot_pose, goal_pose = np.asarray(robot_pose, np.float64), np.asarray(goal_pose, np.float64)
+    near = np.flatnonzero(np.hypot(*(robot_pose[:, :2] - goal_pose[:, :2]).T) < RELABEL_RADIUS)
+    out = np.array(wheels, dtype=np.float32, copy=True)
+    if len(near):
+        labeller = Expert(expert_config(expert, task))
+        labeller.reset(len(near))
+        # near the goal the station is always in sight (no search)
+        seen = np.ones(len(near), bool)
+        out[near] = labeller(robot_pose[near], goal_pose[near], sees_station=seen)[1]
+    return out

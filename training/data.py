@@ -33,6 +33,8 @@ class SplitData(torch.utils.data.Dataset):
     target: torch.Tensor
     position_error: np.ndarray | None = None  # (N,) m from the goal, for scores by distance
     station: torch.Tensor | None = None  # (N, 4) the station's true pose in the robot frame
+    robot_pose: np.ndarray | None = None  # (N, 3) x, y, yaw in the station frame (with station)
+    goal_pose: np.ndarray | None = None  # (N, 3) likewise (with goal)
 
     def __len__(self) -> int:
         return self.target.shape[0]
@@ -45,7 +47,13 @@ class SplitData(torch.utils.data.Dataset):
         goal = None if self.goal is None else self.goal.to(device)
         station = None if self.station is None else self.station.to(device)
         return SplitData(
-            self.scan.to(device), goal, self.target.to(device), self.position_error, station
+            self.scan.to(device),
+            goal,
+            self.target.to(device),
+            self.position_error,
+            station,
+            self.robot_pose,
+            self.goal_pose,
         )
 
     def batches(
@@ -155,6 +163,8 @@ def load_splits(
             station=torch.from_numpy(station_in_robot_frame(steps["robot_pose"]))
             if station
             else None,
+            robot_pose=steps["robot_pose"] if station else None,
+            goal_pose=steps["goal_pose"] if goal else None,
         )
     return result
 

@@ -75,6 +75,7 @@ def train_config(training: Training, preset: Preset):
         training.arch,
         dropout=training.dropout,
         goal_conditioned=training.goal_conditioned,
+        goal_join=training.goal_join,
         scan_input=training.scan_input,
     )
     return TrainConfig(

@@ -39,6 +39,7 @@ class Training:
     dagger_rounds: int = 0  # > 0: DAgger rounds after round 0 (training.dagger)
     expert: str = DEFAULT_EXPERT  # who demonstrates (and, in DAgger, relabels)
     scan_input: str = "distance"  # the range channel: the paper's metres, or ours, 1/m
+    goal_join: str = "fc1"  # where a goal-conditioned network takes the goal (ModelConfig's)
 
     @property
     def goal_conditioned(self) -> bool:
@@ -152,8 +153,13 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "task2-poly",
-            "Our Task 2 controller: goal-conditioned max pooling, range as 1/m, three seeds",
-            _seeds("goal-poly", station="poly", task="ring_goal"),
+            "Our Task 2 controller: max pooling that estimates the station's pose (goal joined "
+            "there), range as 1/m, the replanning expert's runs, its control head refitted to "
+            "the 'aligning' expert, three seeds",
+            _seeds(
+                "pose-poly", station="poly", task="ring_goal", goal_join="pose", expert="replanning"
+            ),
+            max_epochs=16,
         ),
         Preset(
             "quickstart",

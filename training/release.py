@@ -188,7 +188,14 @@ def _control_fit(info: dict) -> list[str]:
     fit = info.get("control_fit")
     if not fit:
         return []
+    expert = fit.get("expert", "recorded")
+    labels = (
+        "the dataset's commands"
+        if expert == "recorded"
+        else f"the '{expert}' expert's commands within 15 cm of the goal"
+    )
     return [
         f"* Control head: re-initialised and fitted {fit['epochs']} epochs on the true poses "
-        f"after training (`--control-epochs`; {fit['seconds']:.0f} s)."
+        f"after training, to {labels} (`--control-epochs`, `--control-expert`; "
+        f"{fit['seconds']:.0f} s)."
     ]

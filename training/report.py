@@ -261,9 +261,12 @@ def write_report(
         ),
         "## Wall times (s)",
         "",
-        "| stage | seconds |",
-        "|---|---|",
-        *[f"| {stage} | {seconds} |" for stage, seconds in timings.items()],
+        *(
+            ["| stage | seconds |", "|---|---|"]
+            + [f"| {stage} | {seconds} |" for stage, seconds in timings.items()]
+            if timings
+            else ["None: every stage was reused from finished runs in the output folder."]
+        ),
         "",
         "## Figures",
         *_figures(results, out),

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from marxbot_mj.episode import EpisodeConfig
 from training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from training.config import RESUMABLE_CHANGES, TrainConfig
-from training.control_fit import refit_control
+from training.control_fit import refit_control, relabel_near_goal
 from training.data import channel_stats, load_splits, open_dataset
 from training.models import build_model, parameter_count
 from training.run_report import report
@@ -242,6 +242,13 @@ def train(
             ckpt = load_checkpoint(ckpt_file)
             _check_resumable(ckpt.info, config, identity, out)
             state = {k: ckpt.info.get(k, state[k]) for k in state}
+            if state["control_fit"] and not config.control_epochs:
+                raise CheckpointError(
+                    f"{out} holds a run whose control head was refitted on the true poses "
+                    f"({state['control_fit']['epochs']} epochs); the jointly trained head was "
+                    "not kept, so --control-epochs 0 cannot bring it back: train into another "
+                    "--out, or pass --overwrite"
+                )
             scale = TargetScale(config.normalise, state=ckpt.info["target_scale"])
             best = ckpt.model
             model.load_state_dict(ckpt.last)
@@ -370,15 +377,27 @@ def train(
         bar.close()
         last = _clone_state(model)
         model.load_state_dict(best)  # the best epoch's weights, copied, outputting wheel speeds
-        fit = state["control_fit"]
-        if pose and config.control_epochs and (fit or {}).get("epochs") != config.control_epochs:
+        fit = state["control_fit"] or {}
+        done = (fit.get("epochs"), fit.get("expert", "recorded"))  # older runs: recorded labels
+        asked = (config.control_epochs, config.control_expert)
+        if pose and config.control_epochs and done != asked:
             log(f"fitting the control head {config.control_epochs} epochs on the true poses")
             started = time.perf_counter()
+            z_control = z_train[:, :2]
+            if config.control_expert != "recorded":
+                wheels = relabel_near_goal(
+                    splits["train"].target.numpy(),
+                    train_data.robot_pose,
+                    train_data.goal_pose,
+                    expert=config.control_expert,
+                    task=datasets[0].config.get("task"),
+                )
+                z_control = scale.to_z(torch.from_numpy(wheels).to(z_train))
             refit_control(
                 model,
                 train_data.station,
                 train_data.goal,
-                z_train[:, :2],
+                z_control,
                 epochs=config.control_epochs,
                 seed=config.seed,
                 loss_fn=loss_fn,
@@ -386,6 +405,7 @@ def train(
             val_loss, scores = _validate(model, val_data, z_val, scale, loss_fn, config)
             state["control_fit"] = {
                 "epochs": config.control_epochs,
+                "expert": config.control_expert,
                 "val_loss": val_loss,
                 **scores,
                 "seconds": time.perf_counter() - started,

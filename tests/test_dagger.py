@@ -94,7 +94,7 @@ def test_dagger_rounds_aggregate_label_and_resume(tmp_path, monkeypatch):
     monkeypatch.setattr(dagger, "NetworkPolicy", no_simulation)  # round 1 data is complete
     again = run_dagger(_tiny(), out, log=lambda *_: None)
     assert [r["success_docking"] for r in again["rounds"]] == [r["success_docking"] for r in rounds]
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(ValueError, match=r"another config \(.*rounds, .*train\.max_epochs"):
         run_dagger(DaggerConfig(rounds=2, data_runs=12), out, log=lambda *_: None)
 
 

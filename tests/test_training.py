@@ -152,6 +152,9 @@ def test_the_pose_network_learns_where_the_station_is(tmp_path):
     assert again(control_epochs=2, control_expert="recorded")["expert"] == "recorded"
     with pytest.raises(ValueError, match="control_expert"):
         _config(control_expert="oracle")
+    written_before = _config(model=model).to_dict()
+    del written_before["control_expert"]
+    assert TrainConfig.from_dict(written_before).control_expert == "recorded"  # what it did then
     loaded = load_model(load_checkpoint(path))  # outputs wheel speeds, as every checkpoint's
     scan, goal, _ = next(val.batches(8))
     assert loaded(scan, goal).shape == (8, 2)

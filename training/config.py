@@ -295,6 +295,8 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown train config keys {sorted(unknown)}")
         model = ModelConfig.from_dict(data.pop("model", {}))
+        if model.estimates_pose and "control_expert" not in data:
+            data["control_expert"] = "recorded"  # written before the option: what it did then
         return cls(model=model, **data)
 
 

@@ -79,12 +79,19 @@ def refit_control(
 
 
 def relabel_near_goal(
-    wheels: np.ndarray, robot_pose: np.ndarray, goal_pose: np.ndarray, *, expert: str, task: str
+    wheels: np.ndarray,
+    robot_pose: np.ndarray,
+    goal_pose: np.ndarray,
+    *,
+    expert: str,
+    task: str,
+    raw: bool = False,
 ) -> np.ndarray:
-    """`wheels` (N, 2, clamped m/s) with the rows within RELABEL_RADIUS of the goal replaced by
-    the command of the expert called `expert` there, computed afresh for each state. A
-    memoryless network can fit these: the recorded ones near the goal carry the recording
-    expert's memory (its back-off from a stall). Poses (N, 3) in the station frame."""
+    """`wheels` (N, 2, m/s) with the rows within RELABEL_RADIUS of the goal replaced by the
+    command of the expert called `expert` there, computed afresh for each state: clamped (what
+    the expert applies), or before the clamp where `raw`. A memoryless network can fit these:
+    the recorded ones near the goal carry the recording expert's memory (its back-off from a
+    stall). Poses (N, 3) in the station frame."""
     from marxbot_mj.episode import expert_config
     from marxbot_mj.expert import Expert
 
@@ -96,5 +103,5 @@ def relabel_near_goal(
         labeller.reset(len(near))
         # near the goal the station is always in sight (no search)
         seen = np.ones(len(near), bool)
-        out[near] = labeller(robot_pose[near], goal_pose[near], sees_station=seen)[1]
+        out[near] = labeller(robot_pose[near], goal_pose[near], sees_station=seen)[0 if raw else 1]
     return out

@@ -47,9 +47,27 @@ def _state(config: DaggerConfig, out: Path) -> dict[str, Any]:
             raise ValueError(f"{out} holds files that are not a DAgger run: choose another --out")
         return {"format": "marxbot-mj-dagger", "config": config.to_dict(), "rounds": []}
     state = json.loads(path.read_text())
-    if state.get("config") != json.loads(json.dumps(config.to_dict())):
-        raise ValueError(f"{out} holds a DAgger run with another config: choose another --out")
+    asked = json.loads(json.dumps(config.to_dict()))
+    stored = state.get("config") or {}
+    if stored != asked:
+        differ = _differences(stored, asked)
+        raise ValueError(
+            f"{out} holds a DAgger run with another config ({', '.join(differ)} differ): "
+            "choose another --out"
+        )
     return state
+
+
+def _differences(stored: dict, asked: dict, prefix: str = "") -> list[str]:
+    """The keys (dotted, into nested configs) whose values differ between two configs."""
+    found = []
+    for key in sorted({*stored, *asked}):
+        a, b = stored.get(key), asked.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            found += _differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            found.append(prefix + key)
+    return found
 
 
 def _round_data(config: DaggerConfig, k: int, out: Path, previous: Path | None, threads: int):

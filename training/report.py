@@ -265,7 +265,10 @@ def write_report(
             ["| stage | seconds |", "|---|---|"]
             + [f"| {stage} | {seconds} |" for stage, seconds in timings.items()]
             if timings
-            else ["None: every stage was reused from finished runs in the output folder."]
+            else [
+                "None: every training and evaluation was reused from finished runs in the output "
+                "folder."
+            ]
         ),
         "",
         "## Figures",

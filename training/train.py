@@ -381,7 +381,13 @@ def train(
         done = (fit.get("epochs"), fit.get("expert", "recorded"))  # older runs: recorded labels
         asked = (config.control_epochs, config.control_expert)
         if pose and config.control_epochs and done != asked:
-            log(f"fitting the control head {config.control_epochs} epochs on the true poses")
+            labels = "the dataset's labels"
+            if config.control_expert != "recorded":
+                labels = f"the '{config.control_expert}' expert's labels near the goal"
+            log(
+                f"fitting the control head {config.control_epochs} epochs on the true poses, "
+                f"to {labels}"
+            )
             started = time.perf_counter()
             z_control = z_train[:, :2]
             if config.control_expert != "recorded":
@@ -391,6 +397,7 @@ def train(
                     train_data.goal_pose,
                     expert=config.control_expert,
                     task=datasets[0].config.get("task"),
+                    raw=config.target == "expert_command",  # else the command as applied
                 )
                 z_control = scale.to_z(torch.from_numpy(wheels).to(z_train))
             refit_control(

@@ -188,7 +188,7 @@ class TrainConfig:
         metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
                   "after training, its control head is re-initialised and fitted this many "
                   "epochs on the true poses (training.control_fit); 0 keeps the jointly "
-                  "trained head"},
+                  "trained head (in a new run)"},
     )  # fmt: skip
     control_expert: str = field(
         default="aligning",  # Task 2 docking: recorded 47.8, steady 52.8, aligning 62.0 % (dev)

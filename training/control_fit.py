@@ -3,7 +3,7 @@ frame, `training.models.robot_frame`): the oracle's fit (`training.oracle`), and
 stage of training a network that estimates the station's pose, whose control head is refitted
 so. At 16 epochs of the joint training that head is under-fitted (the same MLP docks 63 % after
 10 epochs on the true poses, 91 % after 30; docs/results/README.md, "How precisely the station
-must be seen"); on the true poses it fits in about a minute.
+must be seen"); on the true poses it fits in one to two minutes.
 """
 
 from __future__ import annotations
@@ -76,6 +76,13 @@ def refit_control(
     x = robot_frame(station, goal).detach()
     with torch.enable_grad():
         fit_mlp(layers, x, z, epochs=epochs, seed=seed, loss_fn=loss_fn)
+
+
+def fitted_labels(expert: str) -> str:
+    """What a refit with `--control-expert expert` fits, in words (logs, model cards)."""
+    if expert == "recorded":
+        return "the dataset's commands"
+    return f"the '{expert}' expert's commands within {RELABEL_RADIUS * 100:.0f} cm of the goal"
 
 
 def relabel_near_goal(

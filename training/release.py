@@ -13,6 +13,7 @@ from typing import Any
 
 from training.checkpoint import FILE_NAME, load_checkpoint, save_checkpoint
 from training.config import ModelConfig
+from training.control_fit import fitted_labels
 from training.evaluate import headline
 
 KEEP_INFO = ("model", "train", "dataset", "normalisation", "target_scale", "best_epoch",
@@ -188,12 +189,7 @@ def _control_fit(info: dict) -> list[str]:
     fit = info.get("control_fit")
     if not fit:
         return []
-    expert = fit.get("expert", "recorded")
-    labels = (
-        "the dataset's commands"
-        if expert == "recorded"
-        else f"the '{expert}' expert's commands within 15 cm of the goal"
-    )
+    labels = fitted_labels(fit.get("expert", "recorded"))
     return [
         f"* Control head: re-initialised and fitted {fit['epochs']} epochs on the true poses "
         f"after training, to {labels} (`--control-epochs`, `--control-expert`; "

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from marxbot_mj.episode import EpisodeConfig
 from training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from training.config import RESUMABLE_CHANGES, TrainConfig
-from training.control_fit import refit_control, relabel_near_goal
+from training.control_fit import fitted_labels, refit_control, relabel_near_goal
 from training.data import channel_stats, load_splits, open_dataset
 from training.models import build_model, parameter_count
 from training.run_report import report
@@ -381,12 +381,9 @@ def train(
         done = (fit.get("epochs"), fit.get("expert", "recorded"))  # older runs: recorded labels
         asked = (config.control_epochs, config.control_expert)
         if pose and config.control_epochs and done != asked:
-            labels = "the dataset's labels"
-            if config.control_expert != "recorded":
-                labels = f"the '{config.control_expert}' expert's labels near the goal"
             log(
                 f"fitting the control head {config.control_epochs} epochs on the true poses, "
-                f"to {labels}"
+                f"to {fitted_labels(config.control_expert)}"
             )
             started = time.perf_counter()
             z_control = z_train[:, :2]

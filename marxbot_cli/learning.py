@@ -215,6 +215,12 @@ def _experiment(command: ExperimentCommand) -> int:
             for t in preset.trainings:
                 what = f"{t.arch}, dropout {t.dropout}, range as {t.scan_input}, {t.loss}, " \
                        f"{t.station}, {t.task}, '{t.expert}' expert"  # fmt: skip
+                if t.goal_conditioned:
+                    what += f", goal joins at {t.goal_join}"
+                if t.turn_scans:
+                    what += ", trained on turned scans"
+                if t.estimate_turns > 1:
+                    what += f", estimate averaged over {t.estimate_turns} turns"
                 rounds = f", {t.dagger_rounds} DAgger rounds" if t.dagger_rounds else ""
                 print(f"{'':14s}- {t.name}: {what}, seed {t.seed}{rounds}")
         return 0

@@ -11,7 +11,7 @@ from marxbot_mj.episode import EpisodeConfig
 from marxbot_mj.generate import GenerateConfig, generate
 from marxbot_mj.runs import draw_runs
 from training.config import EvaluateConfig, ModelConfig, TrainConfig
-from training.evaluate import evaluate
+from training.evaluate import evaluate, network_digest
 from training.experiment import dataset_dir, run_experiment
 from training.experiments import PRESETS, get_preset
 from training.report import publish
@@ -136,6 +136,14 @@ def test_quickstart_pipeline_at_tiny_size(tmp_path):
     run_experiment(preset, tmp_path / "exp", data_root=tmp_path / "data")
     assert (tmp_path / "exp" / "baseline" / "eval" / "metrics.json").stat().st_mtime == before
     assert json.loads((tmp_path / "exp" / "timings.json").read_text()) == timings
+    # Trained on (one more epoch), the network changed: its stale evaluation is not reused.
+    evaluation = tmp_path / "exp" / "baseline" / "eval" / "metrics.json"
+    first = json.loads(evaluation.read_text())["network"]
+    run_experiment(replace(preset, max_epochs=3), tmp_path / "exp", data_root=tmp_path / "data")
+    again = json.loads(evaluation.read_text())["network"]
+    assert again != first and again == network_digest(tmp_path / "exp" / "baseline" / "train")
+    kept = tmp_path / "exp" / "baseline" / f"eval-{first}-3runs-seed7" / "metrics.json"
+    assert json.loads(kept.read_text())["network"] == first  # the old evaluation, not lost
 
 
 def test_publishing_refuses_figures_outside_the_report(tmp_path):

@@ -1,7 +1,9 @@
 """The paper's networks: sizes, circular padding, and the CPU path against the reference modules."""
 
 import copy
+import math
 
+import numpy as np
 import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -222,3 +224,69 @@ def test_the_inverse_range_input_is_the_distance_network_fed_one_over_the_distan
     with torch.no_grad():
         torch.testing.assert_close(inverse(scan), plain(inverted))
         assert not torch.allclose(inverse(scan), plain(scan))
+
+
+@pytest.mark.parametrize("turn", [1, 7, 90, 179])
+def test_a_turned_scan_is_the_turned_robots_and_its_station_pose_turns_back(turn):
+    # Training's turned scans (--turn-scans) are real scans: the robot turned `turn` rays
+    # counter-clockwise sees the station exactly so, and turn_back undoes the turn in the
+    # station's pose.
+    from marxbot_mj.model import build_static_model
+    from marxbot_mj.scanner import Scanner
+    from training.data import station_in_robot_frame
+
+    scanner, step = Scanner(build_static_model("poly")), 2 * math.pi / models.SCAN_SIZE
+    poses = np.array([[0.7, 0.3, 2.0], [-0.4, -0.9, -1.0]])
+    turned = poses + [0.0, 0.0, turn * step]
+    heights = np.zeros(2)
+    (distance, colour), (distance_t, colour_t) = (scanner.scan(p, heights) for p in (poses, turned))
+    assert (distance < 1.5).any(axis=1).all()  # both see the station
+    turns = torch.full((2,), turn)
+
+    def as_input(colour, distance):  # (2, 4, 180): R, G, B, distance
+        return torch.from_numpy(np.concatenate([colour / 1.0, distance[:, :, None]], 2)).mT
+
+    torch.testing.assert_close(
+        models.turn_scans(as_input(colour, distance), turns), as_input(colour_t, distance_t)
+    )
+    station, station_t = (torch.from_numpy(station_in_robot_frame(p)) for p in (poses, turned))
+    torch.testing.assert_close(models.turn_back(station_t, turns), station, atol=1e-6, rtol=0)
+
+
+def test_a_pose_network_given_turns_sees_turned_scans_and_answers_in_the_unturned_frame():
+    model = build_model(CONFIGS["task2@pose"]).eval()
+    scan, goal, turns = _scan(3), torch.randn(3, 4), torch.tensor([0, 5, 120])
+    with torch.no_grad():
+        _, plain = model.forward_parts(models.turn_scans(scan, turns), goal)
+        speeds, estimate = model.forward_parts(scan, goal, turns)
+        speeds_back, _ = model.forward_parts(scan, goal, torch.zeros(3, dtype=torch.long))
+    torch.testing.assert_close(estimate, models.turn_back(plain, turns))
+    assert torch.equal(speeds_back, model.forward_parts(scan, goal)[0])
+    assert not torch.allclose(speeds, speeds_back)
+    with pytest.raises(ValueError, match="estimates the station's pose"):
+        build_model(CONFIGS["maxpool"]).forward_parts(scan, None, turns)
+
+
+def test_estimate_turns_averages_the_estimates_of_quarter_turned_scans_when_driving():
+    config = ModelConfig("maxpool", goal_conditioned=True, goal_join="pose", estimate_turns=4)
+    assert config.name.endswith("+turns4") and config.to_dict()["estimate_turns"] == 4
+    assert "estimate_turns" not in CONFIGS["task2@pose"].to_dict()  # as written before it
+    model = build_model(config).eval()
+    single = build_model(CONFIGS["task2@pose"]).eval()
+    single.load_state_dict(model.state_dict())
+    scan, goal = _scan(3), torch.randn(3, 4)
+    with torch.no_grad():
+        each = [single.estimate(scan, torch.full((3,), turn)) for turn in (0, 45, 90, 135)]
+        speeds, estimate = model.forward_parts(scan, goal)
+        torch.testing.assert_close(estimate, torch.stack(each).mean(0))
+        h = models.robot_frame(estimate, goal)  # the head drives on the mean estimate
+        for layer in model.control:
+            h = torch.relu(layer(h))
+        torch.testing.assert_close(speeds, model.fc3(h))
+        model.train()  # training sees each scan once, as given
+        torch.testing.assert_close(model.estimate(scan), single.train().estimate(scan))
+    for bad in (0, 181, 2.0):
+        with pytest.raises(ValueError, match="estimate_turns"):
+            ModelConfig("maxpool", goal_conditioned=True, goal_join="pose", estimate_turns=bad)
+    with pytest.raises(ValueError, match="--goal-join pose"):
+        ModelConfig("maxpool", estimate_turns=4)

@@ -14,7 +14,7 @@ from training.checkpoint import CheckpointError, load_checkpoint, load_model
 from training.config import RECIPES, ModelConfig, TrainConfig
 from training.data import DataError, load_splits, write_synthetic_dataset
 from training.metrics import r2_original, r2_score, regression_metrics, velocities
-from training.models import PRESETS, build_model
+from training.models import PRESETS, ScanNet, build_model
 from training.policy import NetworkPolicy
 from training.targets import TargetScale
 from training.train import TrainingError, learning_rate, loss_function, train, train_step
@@ -162,6 +162,32 @@ def test_the_pose_network_learns_where_the_station_is(tmp_path):
         _config(pose_weight=-1.0)
     with pytest.raises(ValueError, match="control_epochs"):
         _config(control_epochs=-1)
+
+
+def test_a_pose_network_learns_the_station_from_turned_scans(tmp_path, monkeypatch):
+    # --turn-scans: each sample seen at a random heading, its estimate turned back; it must
+    # still locate the station (a wrong turn back would teach it noise).
+    ring = write_synthetic_dataset(tmp_path / "ring", runs=60, steps_per_run=16, task="ring_goal")
+    model = ModelConfig("maxpool", goal_conditioned=True, goal_join="pose")
+    config = _config(model=model, max_epochs=6, lr=3e-3, turn_scans=True, control_epochs=1)
+    assert "turn_scans" not in _config(model=model).to_dict()  # as written before the option
+    seen, plain = [], ScanNet.training_output
+
+    def spy(self, scan, goal, turns=None):
+        seen.append(turns)
+        return plain(self, scan, goal, turns)
+
+    monkeypatch.setattr(ScanNet, "training_output", spy)
+    path = train(config, ring.path, tmp_path / "run", progress=False, log=lambda _: None)
+    info = load_checkpoint(path).info
+    assert info["train"]["turn_scans"] is True
+    assert all(t is not None for t in seen) and len(set(torch.cat(seen).tolist())) > 150
+    errors = [h["val_station_position_error_m"] for h in info["history"]]
+    val = load_splits(ring, goal=True, station=True)["validation"]
+    spread = float((val.station[:, :2] - val.station[:, :2].mean(0)).norm(dim=1).median())
+    assert errors[-1] < errors[0] / 2 and errors[-1] < spread / 3
+    with pytest.raises(ValueError, match="--goal-join pose"):
+        _config(turn_scans=True)
 
 
 def test_the_control_head_refits_to_commands_of_the_true_poses():

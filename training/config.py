@@ -65,6 +65,13 @@ class ModelConfig:
                   "its inverse (1/m, ours), which resolves near surfaces more finely",
                   "choices": SCAN_INPUTS},
     )  # fmt: skip
+    estimate_turns: int = field(
+        default=1,
+        metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
+                  "when driving, average its estimate over this many copies of the scan turned "
+                  "evenly round, each turned back (ours: 4, quarter turns; 1: the scan as it "
+                  "is); their errors differ, so the mean is finer"},
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHS:
@@ -85,6 +92,14 @@ class ModelConfig:
             raise ValueError(
                 f"unknown scan_input {self.scan_input!r}; choose one of {', '.join(SCAN_INPUTS)}"
             )
+        turns = self.estimate_turns
+        if isinstance(turns, bool) or not isinstance(turns, int) or not 1 <= turns <= 180:
+            raise ValueError(f"estimate_turns must be an integer in 1..180, got {turns!r}")
+        if turns > 1 and not self.estimates_pose:
+            raise ValueError(
+                "estimate_turns averages the station's estimate, so it needs a network that "
+                "estimates it: add --goal-conditioned --goal-join pose, or drop --estimate-turns"
+            )
 
     @property
     def name(self) -> str:
@@ -94,6 +109,7 @@ class ModelConfig:
             + ("+goal" if self.goal_conditioned else "")
             + (f"@{self.goal_join}" if self.goal_conditioned and self.goal_join != "fc1" else "")
             + ("+inverse" if self.scan_input == "inverse" else "")
+            + (f"+turns{self.estimate_turns}" if self.estimate_turns > 1 else "")
         )
 
     @property
@@ -105,6 +121,8 @@ class ModelConfig:
         data = asdict(self)
         if self.scan_input == "distance":  # the paper's input: as written before the option
             del data["scan_input"]
+        if self.estimate_turns == 1:  # as written before the option
+            del data["estimate_turns"]
         return data
 
     @classmethod
@@ -190,6 +208,13 @@ class TrainConfig:
                   "epochs on the true poses (training.control_fit); 0 keeps the jointly "
                   "trained head (in a new run)"},
     )  # fmt: skip
+    turn_scans: bool = field(
+        default=False,
+        metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
+                  "train it on every scan turned by a random whole number of rays, its "
+                  "estimate turned back, so it learns that the station's look does not depend "
+                  "on the robot's heading"},
+    )  # fmt: skip
     control_expert: str = field(
         default="aligning",  # Task 2 docking: recorded 47.8, steady 52.8, aligning 62.0 % (dev)
         metadata={"help": "for that refit: whose commands it fits within 15 cm of the goal, "
@@ -266,6 +291,13 @@ class TrainConfig:
         epochs = self.control_epochs
         if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 0:
             raise ValueError(f"control_epochs must be an integer >= 0, got {epochs!r}")
+        if not isinstance(self.turn_scans, bool):
+            raise ValueError(f"turn_scans must be a bool, got {self.turn_scans!r}")
+        if self.turn_scans and not self.model.estimates_pose:
+            raise ValueError(
+                "turn_scans turns the station's estimate back, so it needs a network that "
+                "estimates it: add --goal-conditioned --goal-join pose, or drop --turn-scans"
+            )
         if self.control_expert not in ("recorded", *EXPERTS):
             raise ValueError(
                 f"unknown control_expert {self.control_expert!r}; choose 'recorded' or one of "
@@ -285,7 +317,10 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         data = {**asdict(self), "model": self.model.to_dict()}  # its own rule for old keys
         if not self.model.estimates_pose:  # no pose loss: configs as written before the option
-            del data["pose_weight"], data["control_epochs"], data["control_expert"]
+            for name in ("pose_weight", "control_epochs", "control_expert", "turn_scans"):
+                del data[name]
+        elif not self.turn_scans:  # configs as written before the option
+            del data["turn_scans"]
         return data
 
     @classmethod

@@ -16,7 +16,6 @@ there; a folder holding another DAgger config is refused.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -27,17 +26,12 @@ from marxbot_mj.episode import MEMORY_EXPERTS
 from marxbot_mj.generate import generate
 from marxbot_mj.mixture import MixturePolicy
 from marxbot_mj.runs import GenerateConfig
-from training.checkpoint import checkpoint_path
 from training.config import DaggerConfig, EvaluateConfig
-from training.evaluate import evaluate
+from training.evaluate import evaluate, network_digest
 from training.policy import NetworkPolicy
 from training.train import train
 
 STATE_FILE = "dagger.json"
-
-
-def _digest(checkpoint: Path) -> str:
-    return hashlib.sha256(checkpoint_path(checkpoint).read_bytes()).hexdigest()[:12]
 
 
 def _state(config: DaggerConfig, out: Path) -> dict[str, Any]:
@@ -79,7 +73,7 @@ def _round_data(config: DaggerConfig, k: int, out: Path, previous: Path | None, 
         generate(run_set, data, threads=threads)
         return data, {"beta": 1.0, "policy": "expert"}
     beta = config.beta_of(k)
-    name = f"dagger round {k}: expert with p={beta:g}, else network {_digest(previous)}"
+    name = f"dagger round {k}: expert with p={beta:g}, else network {network_digest(previous)}"
     if not _complete(data):
         learner = NetworkPolicy.from_checkpoint(previous)
         mixture = MixturePolicy(learner, beta, seed=config.round_seed(k))

@@ -41,6 +41,13 @@ def _run_pair(
     return expert_dir, learned_dir
 
 
+def network_digest(checkpoint: str | Path) -> str:
+    """What names a trained network in its evaluations: its checkpoint file's SHA-256, 12 hex."""
+    from training.checkpoint import checkpoint_path
+
+    return hashlib.sha256(checkpoint_path(checkpoint).read_bytes()).hexdigest()[:12]
+
+
 def evaluate(
     checkpoint: str | Path,
     out: str | Path,
@@ -54,7 +61,6 @@ def evaluate(
     `name`: what to call the network in progress bars and recordings (default: its kind, e.g.
     'maxpool+dropout')."""
     config = config or EvaluateConfig()
-    from training.checkpoint import checkpoint_path
     from training.policy import NetworkPolicy
 
     out = Path(out)
@@ -65,7 +71,7 @@ def evaluate(
     check_network_fits_task(
         policy.is_goal_conditioned, task, f"the task {checkpoint} was trained on"
     )
-    digest = hashlib.sha256(checkpoint_path(checkpoint).read_bytes()).hexdigest()[:12]
+    digest = network_digest(checkpoint)
     name = f"{name or ModelConfig.from_dict(policy.info['model']).name} ({digest})"
     # The episode the training data played (its scanner settings above all), at `station`.
     trained_episode = trained_on.get("episode", {})

@@ -77,9 +77,11 @@ def train_config(training: Training, preset: Preset):
         goal_conditioned=training.goal_conditioned,
         goal_join=training.goal_join,
         scan_input=training.scan_input,
+        estimate_turns=training.estimate_turns,
     )
     return TrainConfig(
         model=model,
+        turn_scans=training.turn_scans,
         recipe=preset.recipe,
         loss=training.loss,
         max_epochs=preset.max_epochs,
@@ -129,14 +131,25 @@ def evaluate_one(
     training: Training, preset: Preset, checkpoint: Path, out: Path, timer: Timer, threads: int
 ) -> dict[str, Any]:
     from training.config import EvaluateConfig
-    from training.evaluate import evaluate
+    from training.evaluate import evaluate, network_digest
 
     metrics_file = out / "metrics.json"
-    if metrics_file.exists():
-        return json.loads(metrics_file.read_text())
     config = EvaluateConfig(
         runs=preset.eval_runs, seed=preset.eval_seed, demos=preset.demos, rerun=True
     )
+    if metrics_file.exists():  # reused only if it evaluated this network so
+        metrics = json.loads(metrics_file.read_text())
+        old = metrics["config"]
+        network = metrics.get("network", "old")
+        if (old["runs"], old["seed"], network) == (
+            config.runs,
+            config.seed,
+            network_digest(checkpoint),
+        ):
+            return metrics
+        stale = out.with_name(f"{out.name}-{network}-{old['runs']}runs-seed{old['seed']}")
+        print(f"{out} evaluated another network or run set: kept as {stale}, evaluating afresh")
+        out.rename(stale)
     return timer.run(
         f"evaluate {training.name}",
         evaluate,

@@ -40,6 +40,8 @@ class Training:
     expert: str = DEFAULT_EXPERT  # who demonstrates (and, in DAgger, relabels)
     scan_input: str = "distance"  # the range channel: the paper's metres, or ours, 1/m
     goal_join: str = "fc1"  # where a goal-conditioned network takes the goal (ModelConfig's)
+    turn_scans: bool = False  # a pose network trained on turned scans (TrainConfig's)
+    estimate_turns: int = 1  # and driving on its estimate averaged over turned scans
 
     @property
     def goal_conditioned(self) -> bool:
@@ -154,10 +156,17 @@ PRESETS: dict[str, Preset] = {
         Preset(
             "task2-poly",
             "Our Task 2 controller: max pooling that estimates the station's pose (goal joined "
-            "there), range as 1/m, the replanning expert's runs, its control head refitted to "
+            "there), range as 1/m, 16 epochs on turned scans, driving on its estimate of four "
+            "quarter-turned ones, the replanning expert's runs, its control head refitted to "
             "the 'aligning' expert, three seeds",
             _seeds(
-                "pose-poly", station="poly", task="ring_goal", goal_join="pose", expert="replanning"
+                "pose-poly",
+                station="poly",
+                task="ring_goal",
+                goal_join="pose",
+                expert="replanning",
+                turn_scans=True,
+                estimate_turns=4,
             ),
             max_epochs=16,
         ),

@@ -66,6 +66,22 @@ def robot_frame(station: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
     return torch.stack([*goal_in_robot, x, y, c, s], 1)
 
 
+def turn_scans(scan: torch.Tensor, turns: torch.Tensor) -> torch.Tensor:
+    """Scans (B, C, 180) as the robot would see them turned `turns` (B,) rays counter-clockwise:
+    ray i shows what ray i + turn showed (scanner.RAY_ANGLES; the scanner sits on the axis)."""
+    index = (torch.arange(SCAN_SIZE, device=scan.device) + turns[:, None]) % SCAN_SIZE
+    return scan.gather(2, index[:, None, :].expand(-1, scan.shape[1], -1))
+
+
+def turn_back(station: torch.Tensor, turns: torch.Tensor) -> torch.Tensor:
+    """A station pose (B, 4: x, y, cos, sin) in the frame of a robot turned `turns` rays
+    counter-clockwise -> the same pose in the unturned robot's frame."""
+    angle = turns.to(station.dtype) * (2 * math.pi / SCAN_SIZE)
+    ca, sa = torch.cos(angle), torch.sin(angle)
+    x, y, c, s = station.unbind(1)
+    return torch.stack([ca * x - sa * y, sa * x + ca * y, ca * c - sa * s, sa * c + ca * s], 1)
+
+
 class ScanNet(nn.Module):
     """BatchNorm1d(4) -> circular 1-D convs (+ max pool) -> fc 128 -> fc 128 -> fc 2; with
     goal_join "pose", fc 128 -> the station's pose (4) -> with the goal, robot_frame() (8) ->
@@ -136,17 +152,23 @@ class ScanNet(nn.Module):
         """Wheel speeds (B, 2), m/s."""
         return self.forward_parts(scan, goal)[0]
 
-    def training_output(self, scan: torch.Tensor, goal: torch.Tensor | None) -> torch.Tensor:
+    def training_output(
+        self, scan: torch.Tensor, goal: torch.Tensor | None, turns: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """What the training loss sees: the wheel speeds, and where the network estimates the
         station's pose, that estimate after them (B, 2 + 4)."""
-        speeds, station = self.forward_parts(scan, goal)
+        speeds, station = self.forward_parts(scan, goal, turns)
         return speeds if station is None else torch.cat([speeds, station], 1)
 
     def forward_parts(
-        self, scan: torch.Tensor, goal: torch.Tensor | None = None
+        self,
+        scan: torch.Tensor,
+        goal: torch.Tensor | None = None,
+        turns: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Wheel speeds (B, 2), and for goal_join "pose" the station's pose in the robot frame
-        that the network estimated from the scan (B, 4; None for the other networks)."""
+        that the network estimated from the scan (B, 4; None for the other networks). `turns`
+        (B,; pose networks only): see `estimate`."""
         if scan.dim() != 3 or scan.shape[1:] != (SCAN_CHANNELS, SCAN_SIZE):
             raise ValueError(
                 f"scan must be (B, {SCAN_CHANNELS}, {SCAN_SIZE}), got {tuple(scan.shape)}"
@@ -154,7 +176,39 @@ class ScanNet(nn.Module):
         if self.config.goal_conditioned != (goal is not None):
             need = "needs a" if self.config.goal_conditioned else "takes no"
             raise ValueError(f"the {self.config.name} network {need} goal input")
-        scan = self.scan_input(scan)
+        if self.config.estimates_pose:
+            station = self.estimate(scan, turns)
+            h = robot_frame(station, goal)
+            for layer in self.control:
+                h = F.relu(layer(h))
+            return self.fc3(h), station
+        if turns is not None:
+            raise ValueError("turns need a network that estimates the station's pose")
+        h = self._fc1(self.scan_input(scan), goal)
+        if self.config.goal_join == "every":
+            h = self.dropout(F.relu(self.fc2(torch.cat([h, goal], 1))))
+            return self.fc3(torch.cat([h, goal], 1)), None
+        return self.fc3(self.dropout(F.relu(self.fc2(h)))), None
+
+    def estimate(self, scan: torch.Tensor, turns: torch.Tensor | None = None) -> torch.Tensor:
+        """A pose network's estimate of the station's pose in the robot frame (B, 4). With
+        `turns` (B,) it sees each scan turned that many rays (`turn_scans`) and turns its
+        estimate back (training with --turn-scans). Without, in eval mode, it averages the
+        estimates of `estimate_turns` copies of the scan turned evenly round. Their errors
+        differ (the features shift by whole positions only every `total_stride` rays, and fc1
+        weighs each bearing apart), so their mean is finer."""
+        if turns is None and self.config.estimate_turns > 1 and not self.training:
+            copies, n = self.config.estimate_turns, len(scan)
+            turns = torch.arange(copies, device=scan.device) * SCAN_SIZE // copies
+            turns = turns.repeat_interleave(n)
+            return self.estimate(scan.repeat(copies, 1, 1), turns).view(copies, n, -1).mean(0)
+        if turns is not None:
+            scan = turn_scans(scan, turns)
+        station = self.pose(self.dropout(F.relu(self.fc2(self._fc1(self.scan_input(scan))))))
+        return station if turns is None else turn_back(station, turns)
+
+    def _fc1(self, scan: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
+        """fc1's output after its ReLU and dropout, from the scan as `scan_input` gives it."""
         channels, length = self.feature_shape
         weight, bias = self.fc1.weight, self.fc1.bias
         scan_weight = weight[:, : channels * length]
@@ -169,18 +223,7 @@ class ScanNet(nn.Module):
         h = torch.addmm(bias, feats, scan_weight.t())
         if goal_columns(self.config)[0]:
             h = torch.addmm(h, goal, weight[:, channels * length :].t())
-        h = self.dropout(F.relu(h))
-        if self.config.goal_join == "every":
-            h = self.dropout(F.relu(self.fc2(torch.cat([h, goal], 1))))
-            return self.fc3(torch.cat([h, goal], 1)), None
-        h = self.dropout(F.relu(self.fc2(h)))
-        if not self.config.estimates_pose:
-            return self.fc3(h), None
-        station = self.pose(h)
-        h = robot_frame(station, goal)
-        for layer in self.control:
-            h = F.relu(layer(h))
-        return self.fc3(h), station
+        return self.dropout(F.relu(h))
 
 
 def total_stride(config: ModelConfig) -> int:

@@ -114,6 +114,7 @@ def _card(
         f"{train['schedule']} over {train['max_epochs']} epochs, targets {train['target']} "
         f"standardised as {train['normalise']}, loss {train['loss']}, seed {train['seed']}); "
         f"best epoch {info.get('best_epoch')} of {len(info.get('history', []))}.",
+        *_turns(model, train),
         *_control_fit(info),
         *[f"* {note}" for note in notes],
         "",
@@ -182,6 +183,19 @@ def summary(evaluations: list[dict]) -> dict[str, Any]:
         values = [get(m) for m in rows]
         out[key] = {"mean": sum(values) / len(values), "min": min(values), "max": max(values)}
     return out
+
+
+def _turns(model: ModelConfig, train: dict) -> list[str]:
+    """The card's line on a pose network's turned scans, in training and when driving."""
+    parts = []
+    if train.get("turn_scans"):
+        parts.append("trained on every scan turned by a random number of rays (`--turn-scans`)")
+    if model.estimate_turns > 1:
+        parts.append(
+            f"drives on its station estimate averaged over {model.estimate_turns} copies of "
+            "the scan turned evenly round (`--estimate-turns`)"
+        )
+    return [f"* Turned scans: {'; '.join(parts)}."] if parts else []
 
 
 def _control_fit(info: dict) -> list[str]:

@@ -29,7 +29,7 @@ from training.checkpoint import CheckpointError, load_checkpoint, save_checkpoin
 from training.config import RESUMABLE_CHANGES, TrainConfig
 from training.control_fit import fitted_labels, refit_control, relabel_near_goal
 from training.data import channel_stats, load_splits, open_dataset
-from training.models import build_model, parameter_count
+from training.models import SCAN_SIZE, build_model, parameter_count
 from training.run_report import report
 from training.targets import TargetScale, asinh_loss
 
@@ -84,10 +84,11 @@ def keep_freed_memory() -> bool:
     return bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 2**30))
 
 
-def train_step(model, optimizer, loss_fn, scan, goal, target) -> float:
-    """One Adam step on one batch; returns the batch's loss. (The benchmark times this.)"""
+def train_step(model, optimizer, loss_fn, scan, goal, target, turns=None) -> float:
+    """One Adam step on one batch (its scans turned by `turns` rays, `ScanNet.forward_parts`);
+    returns the batch's loss. (The benchmark times this.)"""
     optimizer.zero_grad(set_to_none=True)
-    loss = loss_fn(model.training_output(scan, goal), target)
+    loss = loss_fn(model.training_output(scan, goal, turns), target)
     loss.backward()
     optimizer.step()
     return float(loss.detach())
@@ -322,7 +323,12 @@ def train(
             for scan, goal, target in train_data.batches(config.batch_size, shuffle, z_train):
                 for group in optimizer.param_groups:
                     group["lr"] = learning_rate(config, step, total_steps)
-                loss = train_step(model, optimizer, train_loss_fn, scan, goal, target)
+                turns = None
+                if config.turn_scans:  # a fresh heading per sample and epoch, from the seed
+                    turns = torch.randint(
+                        SCAN_SIZE, (len(scan),), generator=shuffle, device=shuffle.device
+                    ).to(scan.device)
+                loss = train_step(model, optimizer, train_loss_fn, scan, goal, target, turns)
                 step += 1
                 if not math.isfinite(loss):
                     batch = step - (epoch - 1) * steps_per_epoch

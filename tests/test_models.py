@@ -244,10 +244,12 @@ def test_a_turned_scan_is_the_turned_robots_and_its_station_pose_turns_back(turn
     turns = torch.full((2,), turn)
 
     def as_input(colour, distance):  # (2, 4, 180): R, G, B, distance
-        return torch.from_numpy(np.concatenate([colour / 1.0, distance[:, :, None]], 2)).mT
+        return torch.from_numpy(
+            np.concatenate([colour.astype(np.float64), distance[:, :, None]], 2)
+        ).mT
 
     torch.testing.assert_close(
-        models.turn_scans(as_input(colour, distance), turns), as_input(colour_t, distance_t)
+        models.roll_scans(as_input(colour, distance), turns), as_input(colour_t, distance_t)
     )
     station, station_t = (torch.from_numpy(station_in_robot_frame(p)) for p in (poses, turned))
     torch.testing.assert_close(models.turn_back(station_t, turns), station, atol=1e-6, rtol=0)
@@ -257,7 +259,7 @@ def test_a_pose_network_given_turns_sees_turned_scans_and_answers_in_the_unturne
     model = build_model(CONFIGS["task2@pose"]).eval()
     scan, goal, turns = _scan(3), torch.randn(3, 4), torch.tensor([0, 5, 120])
     with torch.no_grad():
-        _, plain = model.forward_parts(models.turn_scans(scan, turns), goal)
+        _, plain = model.forward_parts(models.roll_scans(scan, turns), goal)
         speeds, estimate = model.forward_parts(scan, goal, turns)
         speeds_back, _ = model.forward_parts(scan, goal, torch.zeros(3, dtype=torch.long))
     torch.testing.assert_close(estimate, models.turn_back(plain, turns))
@@ -285,7 +287,13 @@ def test_estimate_turns_averages_the_estimates_of_quarter_turned_scans_when_driv
         torch.testing.assert_close(speeds, model.fc3(h))
         model.train()  # training sees each scan once, as given
         torch.testing.assert_close(model.estimate(scan), single.train().estimate(scan))
-    for bad in (0, 181, 2.0):
+    with pytest.raises(ValueError, match="one per scan"):
+        model.estimate(scan, torch.tensor([1, 2]))
+    with pytest.raises(ValueError, match="whole rays"):
+        model.estimate(scan, torch.full((3,), 1.5))
+    with pytest.raises(ValueError, match="estimates no station pose"):
+        build_model(CONFIGS["maxpool"]).estimate(scan)
+    for bad in (0, 7, 181, 2.0):
         with pytest.raises(ValueError, match="estimate_turns"):
             ModelConfig("maxpool", goal_conditioned=True, goal_join="pose", estimate_turns=bad)
     with pytest.raises(ValueError, match="--goal-join pose"):

@@ -2,6 +2,7 @@
 
 import json
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -188,6 +189,13 @@ def test_a_pose_network_learns_the_station_from_turned_scans(tmp_path, monkeypat
     assert errors[-1] < errors[0] / 2 and errors[-1] < spread / 3
     with pytest.raises(ValueError, match="--goal-join pose"):
         _config(turn_scans=True)
+    # Resuming with the option flipped is refused, naming it, either way round.
+    unturned = _config(model=model, max_epochs=1, lr=3e-3, control_epochs=1)
+    train(unturned, ring.path, tmp_path / "unturned", progress=False, log=lambda _: None)
+    for asked, folder in ((replace(unturned, turn_scans=True), "unturned"),
+                          (replace(config, turn_scans=False), "run")):  # fmt: skip
+        with pytest.raises(CheckpointError, match=r"other settings \(turn_scans\)"):
+            train(asked, ring.path, tmp_path / folder, progress=False, log=lambda _: None)
 
 
 def test_the_control_head_refits_to_commands_of_the_true_poses():

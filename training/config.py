@@ -93,8 +93,11 @@ class ModelConfig:
                 f"unknown scan_input {self.scan_input!r}; choose one of {', '.join(SCAN_INPUTS)}"
             )
         turns = self.estimate_turns
-        if isinstance(turns, bool) or not isinstance(turns, int) or not 1 <= turns <= 180:
-            raise ValueError(f"estimate_turns must be an integer in 1..180, got {turns!r}")
+        if isinstance(turns, bool) or not isinstance(turns, int) or turns < 1 or 180 % turns:
+            raise ValueError(
+                f"estimate_turns must be a whole divisor of the 180 rays (1, 2, 3, 4, 5, 6, 9, "
+                f"10, 12, ...), so the turns are even, got {turns!r}"
+            )
         if turns > 1 and not self.estimates_pose:
             raise ValueError(
                 "estimate_turns averages the station's estimate, so it needs a network that "

@@ -148,6 +148,8 @@ def evaluate_one(
         ):
             return metrics
         stale = out.with_name(f"{out.name}-{network}-{old['runs']}runs-seed{old['seed']}")
+        while stale.exists():  # evaluated so before: keep both
+            stale = stale.with_name(stale.name + "+")
         print(f"{out} evaluated another network or run set: kept as {stale}, evaluating afresh")
         out.rename(stale)
     return timer.run(

@@ -66,7 +66,7 @@ def robot_frame(station: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
     return torch.stack([*goal_in_robot, x, y, c, s], 1)
 
 
-def turn_scans(scan: torch.Tensor, turns: torch.Tensor) -> torch.Tensor:
+def roll_scans(scan: torch.Tensor, turns: torch.Tensor) -> torch.Tensor:
     """Scans (B, C, 180) as the robot would see them turned `turns` (B,) rays counter-clockwise:
     ray i shows what ray i + turn showed (scanner.RAY_ANGLES; the scanner sits on the axis)."""
     index = (torch.arange(SCAN_SIZE, device=scan.device) + turns[:, None]) % SCAN_SIZE
@@ -192,18 +192,25 @@ class ScanNet(nn.Module):
 
     def estimate(self, scan: torch.Tensor, turns: torch.Tensor | None = None) -> torch.Tensor:
         """A pose network's estimate of the station's pose in the robot frame (B, 4). With
-        `turns` (B,) it sees each scan turned that many rays (`turn_scans`) and turns its
+        `turns` (B,) it sees each scan turned that many rays (`roll_scans`) and turns its
         estimate back (training with --turn-scans). Without, in eval mode, it averages the
         estimates of `estimate_turns` copies of the scan turned evenly round. Their errors
         differ (the features shift by whole positions only every `total_stride` rays, and fc1
         weighs each bearing apart), so their mean is finer."""
+        if not self.config.estimates_pose:
+            raise ValueError(f"the {self.config.name} network estimates no station pose")
+        if turns is not None and (turns.shape != (len(scan),) or turns.is_floating_point()):
+            raise ValueError(
+                f"turns must be whole rays, one per scan: ({len(scan)},) integers, got "
+                f"{tuple(turns.shape)} {turns.dtype}"
+            )
         if turns is None and self.config.estimate_turns > 1 and not self.training:
             copies, n = self.config.estimate_turns, len(scan)
             turns = torch.arange(copies, device=scan.device) * SCAN_SIZE // copies
             turns = turns.repeat_interleave(n)
             return self.estimate(scan.repeat(copies, 1, 1), turns).view(copies, n, -1).mean(0)
         if turns is not None:
-            scan = turn_scans(scan, turns)
+            scan = roll_scans(scan, turns)
         station = self.pose(self.dropout(F.relu(self.fc2(self._fc1(self.scan_input(scan))))))
         return station if turns is None else turn_back(station, turns)
 

@@ -112,12 +112,14 @@ def _check_resumable(info: dict[str, Any], config: TrainConfig, identity: str, o
     if stored.model != config.model:
         raise CheckpointError(
             f"{out} holds a checkpoint of the {stored.model.name} network; this run asks for "
-            f"{config.model.name}: pass another --out, or the same --arch/--dropout to resume it"
+            f"{config.model.name}: pass another --out, or the same network options (--arch, "
+            "--dropout, --goal-join, --scan-input, --estimate-turns) to resume it"
         )
     fixed = {k: v for k, v in stored.to_dict().items() if k not in RESUMABLE_CHANGES}
     asked = {k: v for k, v in config.to_dict().items() if k not in RESUMABLE_CHANGES}
     if fixed != asked:
-        diff = sorted(k for k in fixed if fixed[k] != asked[k])
+        # a key may be absent from one side (an option left out of to_dict at its default)
+        diff = sorted(k for k in fixed.keys() | asked.keys() if fixed.get(k) != asked.get(k))
         raise CheckpointError(
             f"{out} holds a run trained with other settings ({', '.join(diff)}); pass another "
             "--out, or the same settings to resume it"

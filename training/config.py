@@ -30,6 +30,19 @@ GOAL_TASKS = ("ring_goal",)  # tasks whose goal varies between runs: the network
 RESUMABLE_CHANGES = ("max_epochs", "device", "control_epochs", "control_expert")
 
 
+def differing_keys(stored: dict, asked: dict, prefix: str = "") -> list[str]:
+    """The keys (dotted, into nested configs) whose values differ between two config dicts; a
+    key absent from one side (an option left out of to_dict at its default) counts."""
+    found = []
+    for key in sorted({*stored, *asked}):
+        a, b = stored.get(key), asked.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            found += differing_keys(a, b, f"{prefix}{key}.")
+        elif a != b:
+            found.append(prefix + key)
+    return found
+
+
 def _positive_int(name: str, value: object) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")

@@ -26,7 +26,7 @@ from marxbot_mj.episode import MEMORY_EXPERTS
 from marxbot_mj.generate import generate
 from marxbot_mj.mixture import MixturePolicy
 from marxbot_mj.runs import GenerateConfig
-from training.config import DaggerConfig, EvaluateConfig
+from training.config import DaggerConfig, EvaluateConfig, differing_keys
 from training.evaluate import evaluate, network_digest
 from training.policy import NetworkPolicy
 from training.train import train
@@ -44,24 +44,12 @@ def _state(config: DaggerConfig, out: Path) -> dict[str, Any]:
     asked = json.loads(json.dumps(config.to_dict()))
     stored = state.get("config") or {}
     if stored != asked:
-        differ = _differences(stored, asked)
+        differ = differing_keys(stored, asked)
         raise ValueError(
             f"{out} holds a DAgger run with another config ({', '.join(differ)} differ): "
             "choose another --out"
         )
     return state
-
-
-def _differences(stored: dict, asked: dict, prefix: str = "") -> list[str]:
-    """The keys (dotted, into nested configs) whose values differ between two configs."""
-    found = []
-    for key in sorted({*stored, *asked}):
-        a, b = stored.get(key), asked.get(key)
-        if isinstance(a, dict) and isinstance(b, dict):
-            found += _differences(a, b, f"{prefix}{key}.")
-        elif a != b:
-            found.append(prefix + key)
-    return found
 
 
 def _round_data(config: DaggerConfig, k: int, out: Path, previous: Path | None, threads: int):

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from marxbot_mj.episode import EpisodeConfig
 from training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from training.config import RESUMABLE_CHANGES, TrainConfig
+from training.config import RESUMABLE_CHANGES, TrainConfig, differing_keys
 from training.control_fit import fitted_labels, refit_control, relabel_near_goal
 from training.data import channel_stats, load_splits, open_dataset
 from training.models import SCAN_SIZE, build_model, parameter_count
@@ -118,8 +118,7 @@ def _check_resumable(info: dict[str, Any], config: TrainConfig, identity: str, o
     fixed = {k: v for k, v in stored.to_dict().items() if k not in RESUMABLE_CHANGES}
     asked = {k: v for k, v in config.to_dict().items() if k not in RESUMABLE_CHANGES}
     if fixed != asked:
-        # a key may be absent from one side (an option left out of to_dict at its default)
-        diff = sorted(k for k in fixed.keys() | asked.keys() if fixed.get(k) != asked.get(k))
+        diff = differing_keys(fixed, asked)
         raise CheckpointError(
             f"{out} holds a run trained with other settings ({', '.join(diff)}); pass another "
             "--out, or the same settings to resume it"
@@ -328,8 +327,8 @@ def train(
                 turns = None
                 if config.turn_scans:  # a fresh heading per sample and epoch, from the seed
                     turns = torch.randint(
-                        SCAN_SIZE, (len(scan),), generator=shuffle, device=shuffle.device
-                    ).to(scan.device)
+                        SCAN_SIZE, (len(scan),), generator=shuffle, device=scan.device
+                    )
                 loss = train_step(model, optimizer, train_loss_fn, scan, goal, target, turns)
                 step += 1
                 if not math.isfinite(loss):

@@ -66,7 +66,9 @@ class ExperimentCommand:
 
 @dataclass(frozen=True)
 class DaggerCommand:
-    out: Path = field(metadata={"help": "folder of the rounds (an unfinished run is resumed)"})
+    out: Path = field(
+        metadata={"help": "folder of the rounds (resumed; a larger --rounds adds rounds)"}
+    )
     threads: int = field(default=0, metadata={"help": "simulation threads; 0: all cores"})
 
 

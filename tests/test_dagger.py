@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -94,8 +95,18 @@ def test_dagger_rounds_aggregate_label_and_resume(tmp_path, monkeypatch):
     monkeypatch.setattr(dagger, "NetworkPolicy", no_simulation)  # round 1 data is complete
     again = run_dagger(_tiny(), out, log=lambda *_: None)
     assert [r["success_docking"] for r in again["rounds"]] == [r["success_docking"] for r in rounds]
-    with pytest.raises(ValueError, match=r"another config \(.*rounds, .*train\.max_epochs"):
+    fewer = run_dagger(replace(_tiny(), rounds=0), out, log=lambda *_: None)
+    assert [r["round"] for r in fewer["rounds"]] == [0, 1]  # round 1 is kept, not redone
+    with pytest.raises(ValueError, match=r"another config \((?!.*rounds).*train\.max_epochs"):
         run_dagger(DaggerConfig(rounds=2, data_runs=12), out, log=lambda *_: None)
+    monkeypatch.undo()
+    more = run_dagger(replace(_tiny(), rounds=2), out, log=lambda *_: None)  # one more round
+    assert [r["round"] for r in more["rounds"]] == [0, 1, 2]
+    assert more["rounds"][:2] == rounds and more["rounds"][2]["beta"] == 0.25
+    assert (
+        len(json.loads((out / "round_2" / "train" / "config.json").read_text())["dataset"]["paths"])
+        == 3
+    )
 
 
 def test_dagger_presets_relabel_with_an_expert_whose_command_depends_on_the_state_alone():

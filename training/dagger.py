@@ -43,12 +43,14 @@ def _state(config: DaggerConfig, out: Path) -> dict[str, Any]:
     state = json.loads(path.read_text())
     asked = json.loads(json.dumps(config.to_dict()))
     stored = state.get("config") or {}
-    if stored != asked:
-        differ = differing_keys(stored, asked)
+    # The number of rounds may change: a round depends only on the rounds before it.
+    differ = [key for key in differing_keys(stored, asked) if key != "rounds"]
+    if differ:
         raise ValueError(
             f"{out} holds a DAgger run with another config ({', '.join(differ)} differ): "
             "choose another --out"
         )
+    state["config"] = asked
     return state
 
 
@@ -118,7 +120,8 @@ def run_dagger(
             "final_heading_error_rad": learned["final_heading_error_rad"]["median"],
             "station_contact_fraction": learned["station_contact_fraction"],
         }
-        state["rounds"] = [r for r in state["rounds"] if r["round"] != k] + [row]
+        kept = [r for r in state["rounds"] if r["round"] != k]
+        state["rounds"] = sorted([*kept, row], key=lambda r: r["round"])
         (out / STATE_FILE).write_text(json.dumps(state, indent=2) + "\n")
         log(
             f"round {k}: docking {row['success_docking']:.1%}, strict {row['success_strict']:.1%}"

@@ -69,6 +69,10 @@ class DaggerCommand:
     out: Path = field(
         metadata={"help": "folder of the rounds (resumed; a larger --rounds adds rounds)"}
     )
+    round_zero: Path | None = field(
+        default=None,
+        metadata={"help": "a dataset of round 0's expert runs made before (else generated)"},
+    )
     threads: int = field(default=0, metadata={"help": "simulation threads; 0: all cores"})
 
 
@@ -125,7 +129,9 @@ def _dagger(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
     config = build_or_exit(parser, DaggerConfig, args)
     command = build_or_exit(parser, DaggerCommand, args)
-    state = run_dagger(config, command.out, threads=thread_count(command.threads))
+    state = run_dagger(
+        config, command.out, round_zero=command.round_zero, threads=thread_count(command.threads)
+    )
     for row in state["rounds"]:
         print(
             f"round {row['round']} (beta {row['beta']:g}): docking {row['success_docking']:.1%}, "

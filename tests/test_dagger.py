@@ -118,3 +118,16 @@ def test_dagger_presets_relabel_with_an_expert_whose_command_depends_on_the_stat
         assert trainings and all(t.dagger_rounds > 0 for t in trainings)
         assert {t.episode.expert for t in trainings} == {"steady"}
         assert "steady" not in MEMORY_EXPERTS  # its command depends on the state alone
+
+
+def test_round_zero_can_be_a_dataset_made_before_and_must_hold_its_runs(tmp_path):
+    config = replace(_tiny(), rounds=0)
+    made = tmp_path / "made"
+    generate(GenerateConfig(config.episode, runs=12, seed=0), made, progress=False)
+    state = run_dagger(config, tmp_path / "dagger", round_zero=made, log=lambda *_: None)
+    assert state["rounds"][0]["data"] == str(made)
+    assert not (tmp_path / "dagger" / "round_0" / "data").exists()  # nothing generated again
+    with pytest.raises(ValueError, match=r"is not 6 runs of seed 0 .*its runs differ"):
+        run_dagger(replace(config, data_runs=6), tmp_path / "other", round_zero=made)
+    with pytest.raises(ValueError, match="is not a dataset"):
+        run_dagger(config, tmp_path / "third", round_zero=tmp_path / "dagger" / "round_0")

@@ -4,8 +4,9 @@ labels every state it visits, the rounds' data are aggregated and a network is t
 Output folder::
 
     OUT/dagger.json                 the config and, per finished round, its figures
-    OUT/round_K/data/               round K's runs (round 0: the expert's); each dataset's
-                                    config names the policy that drove it
+    OUT/round_K/data/               round K's runs (round 0: the expert's, unless an existing
+                                    dataset of them is given); each dataset's config names
+                                    the policy that drove it
     OUT/round_K/train/              the network trained on rounds 0..K
     OUT/round_K/eval/               its closed loop on the evaluation starts
     OUT/figures/rounds.png          docking and strict success and median final error per round
@@ -54,13 +55,18 @@ def _state(config: DaggerConfig, out: Path) -> dict[str, Any]:
     return state
 
 
-def _round_data(config: DaggerConfig, k: int, out: Path, previous: Path | None, threads: int):
+def _round_data(
+    config: DaggerConfig, k: int, out: Path, previous: Path | None, threads: int, round_zero
+):
     """Round k's dataset: the expert's runs (k = 0), else the mixture's, labelled by the expert."""
     runs = config.data_runs if k == 0 else config.runs_per_round
     run_set = GenerateConfig(config.episode, runs=runs, seed=config.round_seed(k))
     data = out / f"round_{k}" / "data"
     if k == 0:
-        generate(run_set, data, threads=threads)
+        if round_zero is not None:
+            data = Path(round_zero)
+            _check_round_zero(data, run_set)
+        generate(run_set, data, threads=threads)  # reuses a finished dataset of these runs
         return data, {"beta": 1.0, "policy": "expert"}
     beta = config.beta_of(k)
     name = f"dagger round {k}: expert with p={beta:g}, else network {network_digest(previous)}"
@@ -71,6 +77,22 @@ def _round_data(config: DaggerConfig, k: int, out: Path, previous: Path | None, 
     return data, {"beta": beta, "policy": name, "learner": str(previous)}
 
 
+def _check_round_zero(path: Path, run_set: GenerateConfig) -> None:
+    """A dataset given as round 0 must hold the expert runs round 0 would generate."""
+    try:
+        stored = Dataset.open(path).config
+    except DatasetError as error:
+        raise ValueError(f"round 0's dataset {path}: {error}") from None
+    asked = {**json.loads(json.dumps(run_set.to_dict())), "policy": "expert"}
+    differ = differing_keys(stored, asked)
+    if differ:
+        raise ValueError(
+            f"round 0's dataset {path} is not {run_set.runs} runs of seed {run_set.seed} by "
+            f"the '{run_set.episode.expert}' expert (its {', '.join(differ)} differ): give a "
+            "dataset of those runs (--data-runs, --data-seed) or leave it out"
+        )
+
+
 def _complete(path: Path) -> bool:
     try:
         return Dataset.open(path).complete
@@ -79,9 +101,16 @@ def _complete(path: Path) -> bool:
 
 
 def run_dagger(
-    config: DaggerConfig, out: str | Path, *, threads: int = 0, log: Callable = print
+    config: DaggerConfig,
+    out: str | Path,
+    *,
+    round_zero: str | Path | None = None,
+    threads: int = 0,
+    log: Callable = print,
 ) -> dict[str, Any]:
-    """Run (or resume) every round into `out`; returns the state written to OUT/dagger.json."""
+    """Run (or resume) every round into `out`; returns the state written to OUT/dagger.json.
+    `round_zero`: a dataset of round 0's expert runs made before (a folder of other runs is
+    refused), instead of generating them into OUT/round_0/data."""
     out = Path(out)
     state = _state(config, out)
     if config.rounds and config.episode.expert in MEMORY_EXPERTS:
@@ -94,7 +123,7 @@ def run_dagger(
     checkpoint: Path | None = None
     for k in range(config.rounds + 1):
         log(f"== DAgger round {k} of {config.rounds} (beta {config.beta_of(k):g}) ==")
-        data, mixture = _round_data(config, k, out, checkpoint, threads)
+        data, mixture = _round_data(config, k, out, checkpoint, threads, round_zero)
         datasets.append(data)
         warm = checkpoint if (config.warm_start and checkpoint is not None) else None
         checkpoint = train(config.train, datasets, out / f"round_{k}" / "train", init_from=warm)

@@ -108,7 +108,9 @@ def train_one(training: Training, preset: Preset, data: Path, out: Path, timer: 
         rounds=training.dagger_rounds,
         eval_seed=preset.eval_seed + 1000,  # the rounds' own checks, apart from the final one
     )
-    state = timer.run(f"dagger {training.name}", run_dagger, dagger, out.parent / "dagger")
+    state = timer.run(
+        f"dagger {training.name}", run_dagger, dagger, out.parent / "dagger", round_zero=data
+    )
     return Path(state["rounds"][-1]["checkpoint"])
 
 

@@ -162,6 +162,54 @@ def _tolerance_rows(results: list[dict]) -> list[str]:
     return rows if len(rows) > 2 else []
 
 
+def _dagger_rows(results: list[dict], out: Path) -> list[str]:
+    """Each DAgger training's rounds, as its OUT/NAME/dagger/dagger.json records them."""
+    rows = []
+    for r in results:
+        path = out / r["training"].name / "dagger" / "dagger.json"
+        if not r["training"].dagger_rounds or not path.exists():
+            continue
+        state = json.loads(path.read_text())
+        config = state["config"]
+        if not rows:
+            rows = [
+                f"Each round's network on its own check: {config['eval_runs']} starts of seed "
+                f"{config['eval_seed']}, apart from the closed loop above; "
+                f"{config['runs_per_round']} mixture runs a round, every state labelled by the "
+                "expert, all rounds aggregated.",
+                "",
+                _row(
+                    [
+                        "training",
+                        "round",
+                        "β",
+                        "samples (all rounds)",
+                        "docking",
+                        "strict",
+                        "median final error",
+                        "station contact",
+                    ]
+                ),  # fmt: skip
+                _row(["---"] * 8),
+            ]
+        for k in state["rounds"]:
+            rows.append(
+                _row(
+                    [
+                        r["training"].name,
+                        str(k["round"]),
+                        f"{k['beta']:g}",
+                        f"{k['samples_aggregated']:,}",
+                        f"{k['success_docking']:.1%}",
+                        f"{k['success_strict']:.1%}",
+                        f"{k['final_position_error_m'] * 100:.2f} cm",
+                        f"{k['station_contact_fraction']:.1%}",
+                    ]
+                )
+            )
+    return rows
+
+
 def _figures(results: list[dict], out: Path) -> list[str]:
     lines = []
     later_seeds = {id(r) for group in _seed_groups(results).values() for r in group[1:]}
@@ -174,6 +222,7 @@ def _figures(results: list[dict], out: Path) -> list[str]:
             continue
         lines.append(f"\n### {name}\n")
         train_figures = sorted((r["checkpoint"].parent / "figures").glob("*.png"))
+        train_figures += sorted((out / name / "dagger" / "figures").glob("*.png"))
         eval_figures = sorted((out / name / "eval" / "figures").glob("**/*.png"))
         for path in train_figures + eval_figures:
             rel = os.path.relpath(path, out)
@@ -257,6 +306,11 @@ def write_report(
                 "",
             ]
             if _seed_groups(results)
+            else []
+        ),
+        *(
+            ["### DAgger rounds", "", *_dagger_rows(results, out), ""]
+            if _dagger_rows(results, out)
             else []
         ),
         "## Wall times (s)",

@@ -14,7 +14,7 @@ from marxbot_mj.generate import generate
 from marxbot_mj.mixture import MixturePolicy
 from marxbot_mj.runs import GenerateConfig
 from training.config import DaggerConfig, ModelConfig, TrainConfig
-from training.dagger import run_dagger
+from training.dagger import _labels_need_memory, run_dagger
 
 
 class Constant:
@@ -118,6 +118,37 @@ def test_dagger_presets_relabel_with_an_expert_whose_command_depends_on_the_stat
         assert trainings and all(t.dagger_rounds > 0 for t in trainings)
         assert {t.episode.expert for t in trainings} == {"steady"}
         assert "steady" not in MEMORY_EXPERTS  # its command depends on the state alone
+
+
+def test_task2_dagger_drives_near_the_goal_on_a_memoryless_expert_s_commands():
+    """The replanning expert's memory (its back-off from a stall) acts only within its near-goal
+    law; the pose network's control head is refitted there to the memoryless 'aligning'."""
+    from marxbot_mj.docking import NearGoalConfig
+    from marxbot_mj.episode import MEMORY_EXPERTS
+    from training.control_fit import RELABEL_RADIUS
+    from training.experiment import train_config
+    from training.experiments import PRESETS
+
+    preset = PRESETS["task2-poly-dagger"]
+    for t in preset.trainings:
+        assert t.dagger_rounds > 0 and t.episode.expert in MEMORY_EXPERTS
+        config = train_config(t, preset)
+        assert config.control_expert not in (*MEMORY_EXPERTS, "recorded")
+        dagger = DaggerConfig(episode=t.episode, train=config)
+        assert not _labels_need_memory(dagger)  # so no warning
+        assert _labels_need_memory(replace(dagger, train=replace(config, control_epochs=0)))
+    assert NearGoalConfig().radius_out < RELABEL_RADIUS  # the law (and back-off) acts within it
+
+
+def test_the_task2_dagger_preset_starts_from_the_task2_preset_s_networks():
+    from training.experiment import train_config
+    from training.experiments import PRESETS
+
+    plain, dagger = PRESETS["task2-poly"], PRESETS["task2-poly-dagger"]
+    for a, b in zip(plain.trainings, dagger.trainings, strict=True):
+        assert train_config(a, plain).to_dict() == train_config(b, dagger).to_dict()
+        assert a.episode == b.episode and b.dagger_rounds == 1
+    assert dagger.rounds_eval_seed not in (dagger.eval_seed, 0)  # unseen by data and final runs
 
 
 def test_round_zero_can_be_a_dataset_made_before_and_must_hold_its_runs(tmp_path):

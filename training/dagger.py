@@ -77,6 +77,16 @@ def _round_data(
     return data, {"beta": beta, "policy": name, "learner": str(previous)}
 
 
+def _labels_need_memory(config: DaggerConfig) -> bool:
+    """Whether the network is taught commands that hang on the expert's memory: the labeller's,
+    unless a pose network's control head is refitted near the goal (where the memory acts) to a
+    memoryless expert's."""
+    train = config.train
+    refit = train.model.estimates_pose and train.control_epochs > 0
+    memoryless = train.control_expert not in (*MEMORY_EXPERTS, "recorded")
+    return config.episode.expert in MEMORY_EXPERTS and not (refit and memoryless)
+
+
 def _check_round_zero(path: Path, run_set: GenerateConfig) -> None:
     """A dataset given as round 0 must hold the expert runs round 0 would generate."""
     try:
@@ -113,7 +123,7 @@ def run_dagger(
     refused), instead of generating them into OUT/round_0/data."""
     out = Path(out)
     state = _state(config, out)
-    if config.rounds and config.episode.expert in MEMORY_EXPERTS:
+    if config.rounds and _labels_need_memory(config):
         why = MEMORY_EXPERTS[config.episode.expert]
         log(f"warning: the '{config.episode.expert}' expert's command depends on its memory "
             f"({why}), which relabelled states do not carry; DAgger with it collapsed in our "

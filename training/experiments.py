@@ -63,6 +63,7 @@ class Preset:
     max_epochs: int | None = None  # None: the recipe's
     patience: int | None = None
     eval_seed: int = 7  # starts of the closed-loop runs: a seed used for nothing else
+    rounds_eval_seed: int | None = None  # DAgger rounds' own checks; None: eval_seed + 1000
     demos: bool = True
     notes: tuple[str, ...] = field(default_factory=tuple)
 
@@ -108,6 +109,17 @@ _EXP1, _EXP2, _EXP3, _TASK2 = _paper_rows()
 # Our controller: max pooling without dropout, seeing the range as 1/m (docs/TRAINING.md,
 # "What limits strict success").
 OURS = {"arch": "maxpool", "dropout": 0.0, "scan_input": "inverse"}
+
+
+# Our Task 2 controller (docs/results/README.md, Task 2).
+_TASK2_OURS = {
+    "station": "poly",
+    "task": "ring_goal",
+    "goal_join": "pose",
+    "expert": "replanning",
+    "turn_scans": True,
+    "estimate_turns": 4,
+}
 
 
 def _seeds(name: str, **kwargs) -> tuple[Training, ...]:
@@ -159,16 +171,17 @@ PRESETS: dict[str, Preset] = {
             "there), range as 1/m, 16 epochs on turned scans, driving on its estimate of four "
             "quarter-turned ones, the replanning expert's runs, its control head refitted to "
             "the 'aligning' expert, three seeds",
-            _seeds(
-                "pose-poly",
-                station="poly",
-                task="ring_goal",
-                goal_join="pose",
-                expert="replanning",
-                turn_scans=True,
-                estimate_turns=4,
-            ),
+            _seeds("pose-poly", **_TASK2_OURS),
             max_epochs=16,
+        ),
+        Preset(
+            "task2-poly-dagger",
+            "Our Task 2 controller, then DAgger: task2-poly's networks (round 0), then a round "
+            "of 1000 runs of the network mixed with the replanning expert (beta 0.5), every "
+            "state relabelled by the expert, all rounds aggregated, trained afresh; three seeds",
+            _seeds("dagger-pose-poly", **_TASK2_OURS, dagger_rounds=1),
+            max_epochs=16,
+            rounds_eval_seed=11,  # the seed Task 2's choices were made on, not the final one
         ),
         Preset(
             "quickstart",

@@ -157,6 +157,7 @@ def _release(command: ReleaseCommand) -> int:
     dagger_file = command.train.parent.parent / "dagger.json"
     if dagger_file.exists():  # a DAgger round: its own command rebuilds every round
         config = json.loads(dagger_file.read_text())["config"]
+        config["rounds"] = int(command.train.parent.name.removeprefix("round_"))  # up to this one
         dagger = DaggerConfig(
             episode=EpisodeConfig(**config.pop("episode")),
             train=TrainConfig.from_dict(config.pop("train")),

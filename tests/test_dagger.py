@@ -108,6 +108,17 @@ def test_dagger_rounds_aggregate_label_and_resume(tmp_path, monkeypatch):
         == 3
     )
 
+    from marxbot_cli.main import main
+
+    released = tmp_path / "released"
+    argv = ["release", "--train", str(out / "round_1" / "train"), "--out", str(released)]
+    assert main([*argv, "--eval", str(out / "round_1" / "eval"), "--name", "round 1"]) == 0
+    card = (released / "README.md").read_text()
+    assert "* DAgger: 1 round (data aggregated from 2 datasets)." in card
+    build = next(line for line in card.splitlines() if line.startswith("marxbot-mj dagger"))
+    assert "--rounds 1 " in build and "--runs-per-round 6" in build  # this round's, not the last
+    assert "marxbot-mj evaluate --model logs/dagger/run/round_1/train --runs 4" in card
+
 
 def test_dagger_presets_relabel_with_an_expert_whose_command_depends_on_the_state_alone():
     from marxbot_mj.episode import MEMORY_EXPERTS

@@ -81,7 +81,8 @@ def _card(
          f"{pct(expert['success_docking'])} / {pct(expert['success_strict'])}"),
     ]  # fmt: skip
     dagger = "none" if not info.get("init_from") and len(data.get("paths", [])) <= 1 else (
-        f"{len(data['paths']) - 1} rounds (data aggregated from {len(data['paths'])} datasets)"
+        f"{len(data['paths']) - 1} round{'s' * (len(data['paths']) > 2)} (data aggregated from "
+        f"{len(data['paths'])} datasets)"
     )  # fmt: skip
     lines = [
         f"# {name}",

@@ -56,7 +56,12 @@ def _state(config: DaggerConfig, out: Path) -> dict[str, Any]:
 
 
 def _round_data(
-    config: DaggerConfig, k: int, out: Path, previous: Path | None, threads: int, round_zero
+    config: DaggerConfig,
+    k: int,
+    out: Path,
+    previous: Path | None,
+    threads: int,
+    round_zero: str | Path | None,
 ):
     """Round k's dataset: the expert's runs (k = 0), else the mixture's, labelled by the expert."""
     runs = config.data_runs if k == 0 else config.runs_per_round

@@ -157,7 +157,9 @@ def _release(command: ReleaseCommand) -> int:
     dagger_file = command.train.parent.parent / "dagger.json"
     if dagger_file.exists():  # a DAgger round: its own command rebuilds every round
         config = json.loads(dagger_file.read_text())["config"]
-        config["rounds"] = int(command.train.parent.name.removeprefix("round_"))  # up to this one
+        round_ = command.train.parent.name.removeprefix("round_")
+        if round_.isdigit():  # rebuild up to this round, not the last one run
+            config["rounds"] = int(round_)
         dagger = DaggerConfig(
             episode=EpisodeConfig(**config.pop("episode")),
             train=TrainConfig.from_dict(config.pop("train")),

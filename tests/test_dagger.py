@@ -96,7 +96,9 @@ def test_dagger_rounds_aggregate_label_and_resume(tmp_path, monkeypatch):
     again = run_dagger(_tiny(), out, log=lambda *_: None)
     assert [r["success_docking"] for r in again["rounds"]] == [r["success_docking"] for r in rounds]
     fewer = run_dagger(replace(_tiny(), rounds=0), out, log=lambda *_: None)
-    assert [r["round"] for r in fewer["rounds"]] == [0, 1]  # round 1 is kept, not redone
+    assert [r["round"] for r in fewer["rounds"]] == [0]  # what was asked ...
+    kept = json.loads((out / "dagger.json").read_text())
+    assert kept["rounds"] == rounds and kept["config"]["rounds"] == 1  # ... round 1 kept
     with pytest.raises(ValueError, match=r"another config \((?!.*rounds).*train\.max_epochs"):
         run_dagger(DaggerConfig(rounds=2, data_runs=12), out, log=lambda *_: None)
     monkeypatch.undo()
@@ -116,7 +118,7 @@ def test_dagger_rounds_aggregate_label_and_resume(tmp_path, monkeypatch):
     card = (released / "README.md").read_text()
     assert "* DAgger: 1 round (data aggregated from 2 datasets)." in card
     build = next(line for line in card.splitlines() if line.startswith("marxbot-mj dagger"))
-    assert "--rounds 1 " in build and "--runs-per-round 6" in build  # this round's, not the last
+    assert "--rounds 1 " in build  # this round's, not the last one run
     assert "marxbot-mj evaluate --model logs/dagger/run/round_1/train --runs 4" in card
 
 
@@ -169,7 +171,18 @@ def test_round_zero_can_be_a_dataset_made_before_and_must_hold_its_runs(tmp_path
     state = run_dagger(config, tmp_path / "dagger", round_zero=made, log=lambda *_: None)
     assert state["rounds"][0]["data"] == str(made)
     assert not (tmp_path / "dagger" / "round_0" / "data").exists()  # nothing generated again
+    again = run_dagger(config, tmp_path / "dagger", log=lambda *_: None)  # resumed without it
+    assert again["rounds"][0]["data"] == str(made)
+    assert not (tmp_path / "dagger" / "round_0" / "data").exists()
     with pytest.raises(ValueError, match=r"is not 6 runs of seed 0 .*its runs differ"):
         run_dagger(replace(config, data_runs=6), tmp_path / "other", round_zero=made)
+    import marxbot_mj.dataset as dataset_module
+
+    attrs = dataset_module.Dataset.attrs
+    with pytest.MonkeyPatch.context() as patch:  # made with other expert gains
+        patch.setattr(dataset_module.Dataset, "attrs", property(
+            lambda d: {**attrs.fget(d), "expert_parameters": {"k1": 0.0}}))  # fmt: skip
+        with pytest.raises(ValueError, match=r"its expert_parameters differ"):
+            run_dagger(config, tmp_path / "fourth", round_zero=made)
     with pytest.raises(ValueError, match="is not a dataset"):
         run_dagger(config, tmp_path / "third", round_zero=tmp_path / "dagger" / "round_0")

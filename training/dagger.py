@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +52,8 @@ def _state(config: DaggerConfig, out: Path) -> dict[str, Any]:
             f"{out} holds a DAgger run with another config ({', '.join(differ)} differ): "
             "choose another --out"
         )
-    state["config"] = asked
+    # dagger.json records the most rounds run; a smaller --rounds returns (and plots) fewer
+    state["config"] = {**asked, "rounds": max(stored.get("rounds", 0), config.rounds)}
     return state
 
 
@@ -68,10 +70,11 @@ def _round_data(
     run_set = GenerateConfig(config.episode, runs=runs, seed=config.round_seed(k))
     data = out / f"round_{k}" / "data"
     if k == 0:
-        if round_zero is not None:
+        if round_zero is not None:  # read only: never written to
             data = Path(round_zero)
             _check_round_zero(data, run_set)
-        generate(run_set, data, threads=threads)  # reuses a finished dataset of these runs
+        else:
+            generate(run_set, data, threads=threads)  # resumed, or reused once finished
         return data, {"beta": 1.0, "policy": "expert"}
     beta = config.beta_of(k)
     name = f"dagger round {k}: expert with p={beta:g}, else network {network_digest(previous)}"
@@ -95,16 +98,24 @@ def _labels_need_memory(config: DaggerConfig) -> bool:
 def _check_round_zero(path: Path, run_set: GenerateConfig) -> None:
     """A dataset given as round 0 must hold the expert runs round 0 would generate."""
     try:
-        stored = Dataset.open(path).config
+        dataset = Dataset.open(path)
     except DatasetError as error:
-        raise ValueError(f"round 0's dataset {path}: {error}") from None
+        raise ValueError(f"round 0's dataset: {error}") from None
     asked = {**json.loads(json.dumps(run_set.to_dict())), "policy": "expert"}
-    differ = differing_keys(stored, asked)
+    differ = differing_keys(dataset.config, asked)
+    gains = json.loads(json.dumps(asdict(run_set.episode.expert_config)))
+    if dataset.attrs.get("expert_parameters") != gains:
+        differ.append("expert_parameters")
     if differ:
         raise ValueError(
             f"round 0's dataset {path} is not {run_set.runs} runs of seed {run_set.seed} by "
             f"the '{run_set.episode.expert}' expert (its {', '.join(differ)} differ): give a "
             "dataset of those runs (--data-runs, --data-seed) or leave it out"
+        )
+    if not dataset.complete:
+        raise ValueError(
+            f"round 0's dataset {path} is unfinished: finish it with `marxbot-mj generate` "
+            "(its options, the same --out) or leave it out"
         )
 
 
@@ -128,6 +139,10 @@ def run_dagger(
     refused), instead of generating them into OUT/round_0/data."""
     out = Path(out)
     state = _state(config, out)
+    first = next((r for r in state["rounds"] if r["round"] == 0), None)
+    own = out / "round_0" / "data"
+    if round_zero is None and first and Path(first["data"]).resolve() != own.resolve():
+        round_zero = first["data"]  # the dataset given when the run began
     if config.rounds and _labels_need_memory(config):
         why = MEMORY_EXPERTS[config.episode.expert]
         log(f"warning: the '{config.episode.expert}' expert's command depends on its memory "
@@ -173,5 +188,6 @@ def run_dagger(
         )
     from training.figures import plot_rounds
 
-    plot_rounds(state["rounds"], out / "figures" / "rounds.png")
-    return state
+    asked = {**state, "rounds": [r for r in state["rounds"] if r["round"] <= config.rounds]}
+    plot_rounds(asked["rounds"], out / "figures" / "rounds.png")
+    return asked

@@ -216,9 +216,8 @@ def _figures(results: list[dict], out: Path) -> list[str]:
     for r in results:
         name = r["training"].name
         if id(r) in later_seeds:  # one seed's figures stand for the group's; the rest stay in OUT
-            lines.append(
-                f"\n### {name}\n\nFigures: `{name}/train/figures/`, `{name}/eval/figures/`."
-            )
+            train = os.path.relpath(r["checkpoint"].parent / "figures", out)
+            lines.append(f"\n### {name}\n\nFigures: `{train}/`, `{name}/eval/figures/`.")
             continue
         lines.append(f"\n### {name}\n")
         train_figures = sorted((r["checkpoint"].parent / "figures").glob("*.png"))
@@ -251,6 +250,7 @@ def write_report(
     versions = {
         n: metadata.version(n) for n in ("marxbot-mj", "mujoco", "dm-control", "torch", "numpy")
     }
+    rounds = _dagger_rows(results, out)
     lines = [
         f"# Experiment `{preset.name}`",
         "",
@@ -308,11 +308,7 @@ def write_report(
             if _seed_groups(results)
             else []
         ),
-        *(
-            ["### DAgger rounds", "", *_dagger_rows(results, out), ""]
-            if _dagger_rows(results, out)
-            else []
-        ),
+        *(["### DAgger rounds", "", *rounds, ""] if rounds else []),
         "## Wall times (s)",
         "",
         *(

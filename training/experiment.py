@@ -106,9 +106,7 @@ def train_one(training: Training, preset: Preset, data: Path, out: Path, timer: 
         train=config,
         data_runs=preset.data_runs,
         rounds=training.dagger_rounds,
-        eval_seed=preset.eval_seed + 1000
-        if preset.rounds_eval_seed is None
-        else preset.rounds_eval_seed,  # apart from the final one
+        eval_seed=preset.rounds_check_seed,
     )
     state = timer.run(
         f"dagger {training.name}", run_dagger, dagger, out.parent / "dagger", round_zero=data

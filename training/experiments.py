@@ -67,6 +67,11 @@ class Preset:
     demos: bool = True
     notes: tuple[str, ...] = field(default_factory=tuple)
 
+    @property
+    def rounds_check_seed(self) -> int:
+        """The seed of the DAgger rounds' own closed-loop checks, apart from the final runs'."""
+        return self.eval_seed + 1000 if self.rounds_eval_seed is None else self.rounds_eval_seed
+
     def minutes(self) -> float:
         """Expected wall minutes on the 2-core development machine, from rates measured there
         (docs/BENCHMARKS.md): expert runs ~80/s with the smooth expert, ~95 steps a run, 70 %

@@ -162,6 +162,10 @@ def _tolerance_rows(results: list[dict]) -> list[str]:
     return rows if len(rows) > 2 else []
 
 
+_DAGGER_COLUMNS = ["training", "round", "β", "samples (all rounds)", "docking", "strict",
+                   "median final error", "station contact"]  # fmt: skip
+
+
 def _dagger_rows(results: list[dict], out: Path) -> list[str]:
     """Each DAgger training's rounds, as its OUT/NAME/dagger/dagger.json records them."""
     rows = []
@@ -178,19 +182,8 @@ def _dagger_rows(results: list[dict], out: Path) -> list[str]:
                 f"{config['runs_per_round']} mixture runs a round, every state labelled by the "
                 "expert, all rounds aggregated.",
                 "",
-                _row(
-                    [
-                        "training",
-                        "round",
-                        "β",
-                        "samples (all rounds)",
-                        "docking",
-                        "strict",
-                        "median final error",
-                        "station contact",
-                    ]
-                ),  # fmt: skip
-                _row(["---"] * 8),
+                _row(_DAGGER_COLUMNS),
+                _row(["---"] * len(_DAGGER_COLUMNS)),
             ]
         for k in state["rounds"]:
             rows.append(

@@ -1,5 +1,6 @@
 """Data, training loop, early stopping, resume, metrics, policy and benchmark, on tiny datasets."""
 
+import hashlib
 import json
 import math
 from dataclasses import replace
@@ -275,6 +276,26 @@ def test_resume_continues_exactly_where_it_stopped(tmp_path, dataset):
     assert [h["val_loss"] for h in a.info["history"]] == [h["val_loss"] for h in b.info["history"]]
     for key, value in a.last.items():
         assert torch.equal(value, b.last[key]), key
+
+
+def test_a_rerun_of_a_finished_run_keeps_its_report_and_an_extended_one_rewrites_it(
+    tmp_path, dataset
+):
+    out, said = tmp_path / "run", []
+    train(_config(max_epochs=2), dataset.path, out, progress=False, log=said.append)
+    first = (out / "metrics.json").read_text()
+    sha = hashlib.sha256((out / "checkpoint.safetensors").read_bytes()).hexdigest()
+    assert json.loads(first)["checkpoint_sha256"] == sha
+    said.clear()
+    train(_config(max_epochs=2), dataset.path, out, progress=False, log=said.append)
+    assert any("metrics.json, README.md and figures are kept" in line for line in said)
+    assert (out / "metrics.json").read_text() == first
+    train(_config(max_epochs=3), dataset.path, out, progress=False, log=lambda _: None)
+    extended = json.loads((out / "metrics.json").read_text())
+    assert extended["epochs"] == 3 and extended["checkpoint_sha256"] != sha
+    (out / "README.md").unlink()  # a report with a part missing is written again
+    train(_config(max_epochs=3), dataset.path, out, progress=False, log=lambda _: None)
+    assert "R²" in (out / "README.md").read_text()
 
 
 def test_resume_refuses_another_architecture_or_dataset(tmp_path, dataset):

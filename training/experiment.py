@@ -98,7 +98,7 @@ def train_one(training: Training, preset: Preset, data: Path, out: Path, timer: 
 
     config = train_config(training, preset)
     if not training.dagger_rounds:
-        if _trained(out, config):  # reused: its report is rewritten, but no training time is added
+        if _trained(out, config):  # reused: no training time is added
             return train(config, data, out)
         return timer.run(f"train {training.name}", train, config, data, out)
     dagger = DaggerConfig(

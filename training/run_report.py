@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -21,9 +22,11 @@ def report(
     state: dict[str, Any],
     out: Path,
     loss_fn: Callable,
+    checkpoint: Path,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
-    """metrics.json, figures/ and README.md of a finished run; prints the metrics table."""
+    """metrics.json, figures/ and README.md of a finished run; prints the metrics table.
+    metrics.json records the checkpoint's hash, so a rerun that changed nothing keeps them."""
     metrics, predictions = evaluate(model, splits, loss_fn, config.batch_size)
     validation = splits.get("validation")
     if validation is not None and validation.position_error is not None:
@@ -42,6 +45,7 @@ def report(
         "stopped": state["stopped"],
         "definitions": DEFINITIONS,
         "splits": metrics,
+        "checkpoint_sha256": _file_sha256(checkpoint),
     }
     (out / "metrics.json").write_text(json.dumps(document, indent=2))
     figures = [
@@ -72,3 +76,18 @@ def report(
         + "".join(f"![{p.stem}](figures/{p.name})\n" for p in figures)
     )
     return document
+
+
+def report_is_current(out: Path, checkpoint: Path) -> bool:
+    """Whether `out`'s metrics.json and README.md were written for this very checkpoint (scoring
+    every split again takes minutes for a large aggregated dataset)."""
+    try:
+        document = json.loads((out / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return False
+    current = document.get("checkpoint_sha256") == _file_sha256(checkpoint)
+    return current and (out / "README.md").exists()
+
+
+def _file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

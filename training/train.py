@@ -30,7 +30,7 @@ from training.config import RESUMABLE_CHANGES, TrainConfig, differing_keys
 from training.control_fit import fitted_labels, refit_control, relabel_near_goal
 from training.data import channel_stats, load_splits, open_dataset
 from training.models import SCAN_SIZE, build_model, parameter_count
-from training.run_report import report
+from training.run_report import report, report_is_current
 from training.targets import TargetScale, asinh_loss
 
 
@@ -316,7 +316,9 @@ def train(
             disable=not progress,
             dynamic_ncols=True,
         )
+        worked = False  # whether this call changed the checkpoint
         while state["stopped"] is None:
+            worked = True
             epoch = len(state["history"]) + 1
             model.train()
             started, total, seen = time.perf_counter(), 0.0, 0
@@ -392,7 +394,7 @@ def train(
                 f"fitting the control head {config.control_epochs} epochs on the true poses, "
                 f"to {fitted_labels(config.control_expert)}"
             )
-            started = time.perf_counter()
+            started, worked = time.perf_counter(), True
             z_control = z_train[:, :2]
             if config.control_expert != "recorded":
                 wheels = relabel_near_goal(
@@ -435,7 +437,11 @@ def train(
             f"stopped ({state['stopped']}) after epoch {len(state['history'])}; best epoch "
             f"{state['best_epoch']}, validation loss {state['best_val_loss']:.4e}"
         )
-        report(model, splits, config, state, out, loss_function(config.loss), log=log)
+        if not worked and report_is_current(out, ckpt_file):
+            log(f"{out} was finished before: its metrics.json, README.md and figures are kept")
+        else:
+            loss = loss_function(config.loss)
+            report(model, splits, config, state, out, loss, checkpoint=ckpt_file, log=log)
     return ckpt_file
 
 

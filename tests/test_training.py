@@ -9,6 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from marxbot_cli.main import main
 from training import bench
@@ -19,7 +20,16 @@ from training.metrics import r2_original, r2_score, regression_metrics, velociti
 from training.models import PRESETS, ScanNet, build_model
 from training.policy import NetworkPolicy
 from training.targets import TargetScale
-from training.train import TrainingError, learning_rate, loss_function, train, train_step
+from training.train import (
+    TrainingError,
+    learning_rate,
+    loss_function,
+    near_goal_weights,
+    train,
+    train_step,
+    with_pose_loss,
+    with_sample_weights,
+)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -338,6 +348,31 @@ def test_command_line_arguments(tmp_path, dataset, capsys):
     with pytest.raises(SystemExit):
         main(["train", *common, "--dropout", "1.5"])
     assert "argument --dropout: dropout must be a probability in [0, 1)" in capsys.readouterr().err
+
+
+def test_near_goal_weighting_weighs_each_samples_command_error(tmp_path, dataset):
+    prediction, target = torch.randn(6, 6), torch.randn(6, 6)
+    weight = torch.tensor([[1.0], [4.0], [1.0], [4.0], [4.0], [1.0]])
+    weighted = with_sample_weights(with_pose_loss(F.mse_loss, 2.0))
+    got = weighted(prediction, torch.cat([target, weight], 1))
+    command = ((prediction[:, :2] - target[:, :2]) ** 2 * weight).mean() / weight.mean()
+    expected = command + 2.0 * F.mse_loss(prediction[:, 2:], target[:, 2:])
+    assert torch.allclose(got, expected)  # the pose estimate's error is not weighed
+    near = near_goal_weights(np.array([0.05, 0.0999, 0.1, 0.3]), 4.0)
+    assert near.ravel().tolist() == [4.0, 4.0, 1.0, 1.0] and near.dtype == torch.float32
+    assert "near_goal_weight" not in _config().to_dict()  # configs as written before it
+    config = _config(near_goal_weight=4.0, max_epochs=2)
+    assert TrainConfig.from_dict(config.to_dict()) == config
+    quiet = {"progress": False, "log": lambda _: None}
+    path = train(config, dataset.path, tmp_path / "w", **quiet)
+    plain = train(_config(max_epochs=2), dataset.path, tmp_path / "p", **quiet)
+    a, b = (load_checkpoint(p).info["history"] for p in (path, plain))
+    assert a[-1]["train_loss"] != b[-1]["train_loss"]  # the weights took part
+    for bad in (0, -1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="near_goal_weight"):
+            _config(near_goal_weight=bad)
+    with pytest.raises(ValueError, match="--near-goal-weight 1"):
+        _config(near_goal_weight=2.0, loss="smooth_l1")
 
 
 def test_train_config_is_validated():

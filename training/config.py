@@ -19,6 +19,7 @@ ARCHS = ("baseline", "maxpool")
 GOAL_JOINS = ("fc1", "every", "pose")  # training.models.ScanNet: where the goal joins
 SCAN_INPUTS = ("distance", "inverse")  # training.models.ScanNet: the range channel's transform
 LOSSES = ("mse", "smooth_l1", "asinh")  # asinh: training.targets.asinh_loss
+NEAR_GOAL_RADIUS = 0.10  # m: TrainConfig.near_goal_weight's states, where the approach is set
 DEVICES = ("auto", "cpu", "cuda")
 # The expert's clamped label (what DAgger relabels), the command sent to the motors (the same for
 # the expert's own clean runs), or the law's raw output before the clamp.
@@ -217,6 +218,12 @@ class TrainConfig:
                   "the weight of that estimate's MSE (x, y in m; cos, sin) beside the command's "
                   "loss"},
     )  # fmt: skip
+    near_goal_weight: float = field(
+        default=1.0,
+        metadata={"help": "weigh the command's MSE this many times at states within "
+                  "10 cm of the goal (NEAR_GOAL_RADIUS), where the turns that bring a run onto "
+                  "the goal's axis are asked for (1: every state alike, as the paper)"},
+    )  # fmt: skip
     control_epochs: int = field(
         default=30,  # the oracle's MLP: 10 epochs dock 63 %, 30 dock 91 % (docs/results/README.md)
         metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
@@ -300,6 +307,15 @@ class TrainConfig:
             raise ValueError(f"pose_weight must be a number >= 0, got {weight!r}")
         if not math.isfinite(weight):
             raise ValueError(f"pose_weight must be finite, got {weight}")
+        near = self.near_goal_weight
+        if isinstance(near, bool) or not isinstance(near, int | float) or not near > 0:
+            raise ValueError(f"near_goal_weight must be a number > 0, got {near!r}")
+        if not math.isfinite(near):
+            raise ValueError(f"near_goal_weight must be finite, got {near}")
+        if near != 1 and self.loss != "mse":
+            raise ValueError(
+                f"near_goal_weight weighs the MSE; with --loss {self.loss} use --near-goal-weight 1"
+            )
         if not 0 <= self.warmup < 1:
             raise ValueError(f"warmup must be a fraction in [0, 1), got {self.warmup}")
         for name in ("batch_size", "max_epochs", "patience"):
@@ -332,6 +348,8 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         data = {**asdict(self), "model": self.model.to_dict()}  # its own rule for old keys
+        if self.near_goal_weight == 1:  # configs as written before the option
+            del data["near_goal_weight"]
         if not self.model.estimates_pose:  # no pose loss: configs as written before the option
             for name in ("pose_weight", "control_epochs", "control_expert", "turn_scans"):
                 del data[name]

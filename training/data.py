@@ -226,7 +226,7 @@ def write_synthetic_dataset(
         "expert_command": command.astype(np.float32),
         "expert_command_clamped": clamped.astype(np.float32),
         "applied_command": clamped.astype(np.float32),
-        "position_error": zeros,
+        "position_error": np.abs(distance - 0.2).astype(np.float32),  # where v is 0: the goal
         "heading_error": zeros,
         "goal_reached": zeros.astype(bool),
         "station_contact": zeros.astype(bool),

@@ -20,13 +20,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
 from marxbot_mj.episode import EpisodeConfig
 from training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from training.config import RESUMABLE_CHANGES, TrainConfig, differing_keys
+from training.config import NEAR_GOAL_RADIUS, RESUMABLE_CHANGES, TrainConfig, differing_keys
 from training.control_fit import fitted_labels, refit_control, relabel_near_goal
 from training.data import channel_stats, load_splits, open_dataset
 from training.models import SCAN_SIZE, build_model, parameter_count
@@ -56,6 +57,27 @@ def with_pose_loss(
         return loss_fn(prediction[:, :2], target[:, :2]) + weight * pose
 
     return loss
+
+
+def with_sample_weights(
+    loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """`loss_fn` (an MSE on the command, the first 2 columns) with each sample's command error
+    weighed by the target's last column, normalised to the batch's mean weight."""
+
+    def loss(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        weight, target = target[:, -1:], target[:, :-1]
+        root = (weight / weight.mean()).sqrt()
+        prediction = torch.cat([prediction[:, :2] * root, prediction[:, 2:]], 1)
+        return loss_fn(prediction, torch.cat([target[:, :2] * root, target[:, 2:]], 1))
+
+    return loss
+
+
+def near_goal_weights(position_error: np.ndarray, weight: float) -> torch.Tensor:
+    """(N, 1): `weight` at states within NEAR_GOAL_RADIUS of the goal, 1 elsewhere."""
+    near = torch.from_numpy(np.asarray(position_error) < NEAR_GOAL_RADIUS)
+    return torch.where(near, weight, 1.0).to(torch.float32)[:, None]
 
 
 def resolve_device(name: str) -> torch.device:
@@ -305,6 +327,10 @@ def train(
         z_train = scale.to_z(train_data.target)
         if pose:  # the station's true pose, after the command, for the pose loss
             z_train = torch.cat([z_train, train_data.station.to(z_train)], 1)
+        if config.near_goal_weight != 1:
+            weights = near_goal_weights(splits["train"].position_error, config.near_goal_weight)
+            z_train = torch.cat([z_train, weights.to(z_train)], 1)
+            train_loss_fn = with_sample_weights(train_loss_fn)
         z_train = z_train.contiguous()
         z_val = scale.to_z(val_data.target).contiguous()
         total_steps = steps_per_epoch * config.max_epochs

@@ -160,7 +160,7 @@ def test_the_task2_dagger_preset_starts_from_the_task2_preset_s_networks():
     plain, dagger = PRESETS["task2-poly"], PRESETS["task2-poly-dagger"]
     for a, b in zip(plain.trainings, dagger.trainings, strict=True):
         assert train_config(a, plain).to_dict() == train_config(b, dagger).to_dict()
-        assert a.episode == b.episode and b.dagger_rounds == 1
+        assert a.episode == b.episode and b.dagger_rounds == 2
     assert dagger.rounds_eval_seed not in (dagger.eval_seed, 0)  # unseen by data and final runs
 
 

@@ -181,10 +181,11 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "task2-poly-dagger",
-            "Our Task 2 controller, then DAgger: task2-poly's networks (round 0), then a round "
-            "of 1000 runs of the network mixed with the replanning expert (beta 0.5), every "
-            "state relabelled by the expert, all rounds aggregated, trained afresh; three seeds",
-            _seeds("dagger-pose-poly", **_TASK2_OURS, dagger_rounds=1),
+            "Our Task 2 controller, then DAgger: task2-poly's networks (round 0), then two "
+            "rounds of 1000 runs of the network mixed with the replanning expert (beta 0.5, "
+            "then 0.25), every state relabelled by the expert, all rounds aggregated, trained "
+            "afresh; three seeds",
+            _seeds("dagger-pose-poly", **_TASK2_OURS, dagger_rounds=2),
             max_epochs=16,
             rounds_eval_seed=11,  # the seed Task 2's choices were made on, not the final one
         ),

@@ -342,9 +342,7 @@ def train(
             disable=not progress,
             dynamic_ncols=True,
         )
-        worked = False  # whether this call changed the checkpoint
         while state["stopped"] is None:
-            worked = True
             epoch = len(state["history"]) + 1
             model.train()
             started, total, seen = time.perf_counter(), 0.0, 0
@@ -420,7 +418,7 @@ def train(
                 f"fitting the control head {config.control_epochs} epochs on the true poses, "
                 f"to {fitted_labels(config.control_expert)}"
             )
-            started, worked = time.perf_counter(), True
+            started = time.perf_counter()
             z_control = z_train[:, :2]
             if config.control_expert != "recorded":
                 wheels = relabel_near_goal(
@@ -463,7 +461,7 @@ def train(
             f"stopped ({state['stopped']}) after epoch {len(state['history'])}; best epoch "
             f"{state['best_epoch']}, validation loss {state['best_val_loss']:.4e}"
         )
-        if not worked and report_is_current(out, ckpt_file):
+        if report_is_current(out, ckpt_file):  # an epoch or a refit would have changed it
             log(f"{out} was finished before: its metrics.json, README.md and figures are kept")
         else:
             loss = loss_function(config.loss)

@@ -1,9 +1,12 @@
 """The CPU path of the networks' convolution stack: channels-last GEMMs, hand-written backward.
 
 Channels-last (B, L, C) activations: a conv window of K positions is K*C contiguous floats, so
-im2col is one strided copy and each conv one GEMM (B*L_out, K*C) @ (K*C, C_out). The backward
-is written out so that no autograd pad/slice copies or zero-filled slice gradients are made
-(where the eager modules spend most of their time). It computes what `ScanNet.features` does
+im2col is one strided copy and each conv one GEMM (B*L_out, K*C) @ (K*C, C_out). A stride-1
+conv skips im2col: with the padded batch flattened to rows, tap k's inputs are the rows shifted
+by k, a plain matrix view, so the conv is K GEMMs (B*L_pad, C) @ (C, C_out) summed in place
+(the K-fold im2col buffer was most of the baseline's memory traffic). The backward is written
+out so that no autograd pad/slice copies or zero-filled slice gradients are made (where the
+eager modules spend most of their time). It computes what `ScanNet.features` does
 with the reference modules (tests/test_models.py compares them). See docs/TRAINING.md, "Speed".
 """
 
@@ -52,6 +55,29 @@ def plan(
     return tuple(layers)
 
 
+def _pad(h: torch.Tensor, layer: _Layer) -> torch.Tensor:
+    """(B, L, C) -> (B, left + L + right, C), circularly padded."""
+    length = h.shape[1]
+    parts = [h[:, length - layer.left :]] if layer.left else []
+    parts.append(h)
+    if layer.right:
+        parts.append(h[:, : layer.right])
+    return torch.cat(parts, 1)
+
+
+def _shifted(layer: _Layer) -> bool:
+    """Whether the layer runs as K shifted GEMMs rather than one GEMM on an im2col buffer."""
+    return layer.stride == 1 and layer.pool is None
+
+
+def _shifted_rows(padded: torch.Tensor, layer: _Layer) -> tuple[torch.Tensor, int]:
+    """The padded batch as rows (B * L_pad, C), and how many rows each tap's GEMM covers: row r
+    of tap k's view is padded row r + k, so output row r (sample r // L_pad, position
+    r % L_pad) is right wherever that position is < L_out; the other rows are never read."""
+    rows = padded.view(-1, padded.shape[2])
+    return rows, rows.shape[0] - (layer.kernel - 1)
+
+
 def _im2col(h: torch.Tensor, layer: _Layer) -> torch.Tensor:
     """(B, L, C) -> (B * L_out, K * C): the circularly padded windows, one strided copy.
 
@@ -59,11 +85,7 @@ def _im2col(h: torch.Tensor, layer: _Layer) -> torch.Tensor:
     padded copy, measured slower: the gathers cost more than the pad.)
     """
     batch, length, channels = h.shape
-    parts = [h[:, length - layer.left :]] if layer.left else []
-    parts.append(h)
-    if layer.right:
-        parts.append(h[:, : layer.right])
-    padded = torch.cat(parts, 1)
+    padded = _pad(h, layer)
     cols = padded.as_strided(
         (batch, layer.out_length, layer.kernel * channels),
         (padded.shape[1] * channels, layer.stride * channels, 1),
@@ -83,6 +105,12 @@ def _col2im(gcols: torch.Tensor, layer: _Layer, batch: int, channels: int) -> to
     padded[:, s * layer.out_length :].zero_()
     for k in range(s, layer.kernel):
         padded[:, k : k + end : s] += g[:, :, k]
+    return _fold(padded, layer)
+
+
+def _fold(padded: torch.Tensor, layer: _Layer) -> torch.Tensor:
+    """Adjoint of `_pad`, in place: (B, L_pad, C) -> (B, L, C), non-contiguous view."""
+    length, left, right = layer.in_length, layer.left, layer.right
     if left:  # the left pad was the last `left` positions
         padded[:, length : length + left] += padded[:, :left]
     if right:  # the right pad was the first `right` positions
@@ -95,6 +123,16 @@ CHUNK = 256  # samples per pass through the conv stack (measured best: 128-256 o
 
 def _conv_forward(h, layer: _Layer, weight, bias, out, pooled=None, where=None) -> None:
     """ReLU(conv) (+ pool) on a chunk into `out` (b, L_out, C_out), or into `pooled`/`where`."""
+    if _shifted(layer):
+        rows, n = _shifted_rows(_pad(h, layer), layer)
+        channels = rows.shape[1]
+        conv = rows.new_empty(rows.shape[0], weight.shape[1])
+        torch.addmm(bias, rows[:n], weight[:channels], out=conv[:n])
+        for k in range(1, layer.kernel):
+            conv[:n].addmm_(rows[k : k + n], weight[k * channels : (k + 1) * channels])
+        per_sample = conv.view(h.shape[0], -1, conv.shape[1])
+        torch.clamp_min(per_sample[:, : layer.out_length], 0.0, out=out)
+        return
     conv = torch.addmm(bias, _im2col(h, layer), weight, out=out.view(-1, out.shape[2]))
     if not layer.pool:
         conv.relu_()
@@ -202,8 +240,11 @@ class _ConvStack(torch.autograd.Function):
                 if layer.pool:  # the gradient reaches each window's (first) maximum
                     full = g.new_zeros(g.shape[0], layer.out_length, g.shape[2])
                     g = full.scatter_(1, wheres[index][rows], g)
-                g = g.reshape(-1, g.shape[-1])
                 h = x[rows] if index == 0 else outs[index - 1][rows]
+                if _shifted(layer):
+                    g = _shifted_backward(g, h, layer, weights[index], gw[index], gb[index], index)
+                    continue
+                g = g.reshape(-1, g.shape[-1])
                 gw[index].addmm_(_im2col(h, layer).t(), g)
                 gb[index] += g.sum(0)
                 if index > 0:
@@ -225,6 +266,28 @@ class _ConvStack(torch.autograd.Function):
         gb = [sum(p[1][i] for p in partial) for i in range(n)]
         grads = [t for pair in zip(gw, gb, strict=True) for t in pair]
         return (None, None, None, *grads)
+
+
+def _shifted_backward(g, h, layer: _Layer, weight, gw, gb, index: int):
+    """`_ConvStack.backward` through a shifted layer: g (b, L_out, C_out) past the ReLU, h its
+    input; adds to the gradients `gw`, `gb`; returns h's gradient (b, L, C), or None for
+    the first layer (its input needs none)."""
+    batch, channels = h.shape[0], h.shape[2]
+    rows, n = _shifted_rows(_pad(h, layer), layer)
+    # Zero where no output position is, so the taps' GEMMs can run over all n rows.
+    g_rows = g.new_empty(batch, rows.shape[0] // batch, g.shape[2])
+    g_rows[:, : layer.out_length] = g
+    g_rows[:, layer.out_length :].zero_()
+    g_rows = g_rows.view(-1, g.shape[2])[:n]
+    for k in range(layer.kernel):
+        gw[k * channels : (k + 1) * channels].addmm_(rows[k : k + n].t(), g_rows)
+    gb += g.sum((0, 1))
+    if index == 0:
+        return None
+    g_padded = rows.new_zeros(rows.shape)
+    for k in range(layer.kernel):
+        g_padded[k : k + n].addmm_(g_rows, weight[k * channels : (k + 1) * channels].t())
+    return _fold(g_padded.view(batch, -1, channels), layer)
 
 
 def fast_features(model: Any, scan: torch.Tensor) -> torch.Tensor:

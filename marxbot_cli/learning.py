@@ -226,6 +226,10 @@ def _experiment(command: ExperimentCommand) -> int:
             for t in preset.trainings:
                 what = f"{t.arch}, dropout {t.dropout}, range as {t.scan_input}, {t.loss}, " \
                        f"{t.station}, {t.task}, '{t.expert}' expert"  # fmt: skip
+                if t.colour_from:
+                    what += f", colour from {t.colour_from:g} m"
+                if t.near_goal_weight != 1:
+                    what += f", near-goal weight {t.near_goal_weight:g}"
                 if t.goal_conditioned:
                     what += f", goal joins at {t.goal_join}"
                 if t.turn_scans:

@@ -226,6 +226,32 @@ def test_the_inverse_range_input_is_the_distance_network_fed_one_over_the_distan
         assert not torch.allclose(inverse(scan), plain(scan))
 
 
+@pytest.mark.parametrize("fast", [False, True])
+def test_colour_from_fades_the_colours_of_near_hits_out(fast):
+    config = ModelConfig("maxpool", scan_input="inverse", colour_from=0.5)
+    assert config.name == "maxpool+inverse+colour0.5"
+    assert ModelConfig.from_dict(config.to_dict()) == config
+    assert "colour_from" not in ModelConfig("maxpool").to_dict()  # as written before it
+    torch.manual_seed(0)
+    gated = build_model(config).eval()
+    plain = build_model(ModelConfig("maxpool", scan_input="inverse")).eval()
+    plain.load_state_dict(gated.state_dict())
+    for model in (gated, plain):
+        model.use_fast_path = fast
+    scan = _scan(8)
+    scan[:, 3] = torch.linspace(0.1, 1.5, 180)  # hits from 10 cm to the scanner's range
+    faded = scan.clone()
+    weight = ((scan[:, 3] - 0.5) / 0.25).clamp(0, 1)  # none below 0.5 m, all from 0.75 m
+    faded[:, :3] *= weight[:, None]
+    assert weight[:, :52].eq(0).all() and weight[:, 84:].eq(1).all()
+    with torch.no_grad():
+        torch.testing.assert_close(gated(scan), plain(faded))
+        assert not torch.allclose(gated(scan), plain(scan))
+    for bad in (-0.1, 1.5, True, "0.5"):
+        with pytest.raises(ValueError, match="colour_from"):
+            ModelConfig("maxpool", colour_from=bad)
+
+
 @pytest.mark.parametrize("turn", [1, 7, 90, 179])
 def test_a_turned_scan_is_the_turned_robots_and_its_station_pose_turns_back(turn):
     # Training's turned scans (--turn-scans) are real scans: the robot turned `turn` rays

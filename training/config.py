@@ -79,6 +79,14 @@ class ModelConfig:
                   "its inverse (1/m, ours), which resolves near surfaces more finely",
                   "choices": SCAN_INPUTS},
     )  # fmt: skip
+    colour_from: float = field(
+        default=0.0,
+        metadata={"help": "the colour channels count only for hits at least this far (m), "
+                  "fading in over the next half of it (ours: 0.5, full from 0.75 m); nearer, "
+                  "the network sees the range alone, whose fine changes place it at the goal, "
+                  "where colour edges move a whole ray at a time; 0: colour everywhere (the "
+                  "paper)"},
+    )  # fmt: skip
     estimate_turns: int = field(
         default=1,
         metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
@@ -106,6 +114,12 @@ class ModelConfig:
             raise ValueError(
                 f"unknown scan_input {self.scan_input!r}; choose one of {', '.join(SCAN_INPUTS)}"
             )
+        start = self.colour_from
+        if isinstance(start, bool) or not isinstance(start, int | float) or not 0 <= start < 1.5:
+            raise ValueError(
+                f"colour_from must be a distance in [0, 1.5) m (the scanner's range; 0: colour "
+                f"everywhere), got {start!r}"
+            )
         turns = self.estimate_turns
         if isinstance(turns, bool) or not isinstance(turns, int) or turns < 1 or 180 % turns:
             raise ValueError(
@@ -126,6 +140,7 @@ class ModelConfig:
             + ("+goal" if self.goal_conditioned else "")
             + (f"@{self.goal_join}" if self.goal_conditioned and self.goal_join != "fc1" else "")
             + ("+inverse" if self.scan_input == "inverse" else "")
+            + (f"+colour{self.colour_from:g}" if self.colour_from else "")
             + (f"+turns{self.estimate_turns}" if self.estimate_turns > 1 else "")
         )
 
@@ -140,6 +155,8 @@ class ModelConfig:
             del data["scan_input"]
         if self.estimate_turns == 1:  # as written before the option
             del data["estimate_turns"]
+        if not self.colour_from:  # as written before the option
+            del data["colour_from"]
         return data
 
     @classmethod

@@ -77,11 +77,13 @@ def train_config(training: Training, preset: Preset):
         goal_conditioned=training.goal_conditioned,
         goal_join=training.goal_join,
         scan_input=training.scan_input,
+        colour_from=training.colour_from,
         estimate_turns=training.estimate_turns,
     )
     return TrainConfig(
         model=model,
         turn_scans=training.turn_scans,
+        near_goal_weight=training.near_goal_weight,
         recipe=preset.recipe,
         loss=training.loss,
         max_epochs=preset.max_epochs,

@@ -39,6 +39,8 @@ class Training:
     dagger_rounds: int = 0  # > 0: DAgger rounds after round 0 (training.dagger)
     expert: str = DEFAULT_EXPERT  # who demonstrates (and, in DAgger, relabels)
     scan_input: str = "distance"  # the range channel: the paper's metres, or ours, 1/m
+    colour_from: float = 0.0  # colour seen only for hits this far (m) or more; 0: everywhere
+    near_goal_weight: float = 1.0  # the command's MSE weighed so within 10 cm of the goal
     goal_join: str = "fc1"  # where a goal-conditioned network takes the goal (ModelConfig's)
     turn_scans: bool = False  # a pose network trained on turned scans (TrainConfig's)
     estimate_turns: int = 1  # and driving on its estimate averaged over turned scans
@@ -152,8 +154,9 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "task1-poly",
-            "Our Task 1 controller, polychrome: max pooling, no dropout, range as 1/m, three seeds",
-            _seeds("maxpool-poly", station="poly"),
+            "Our Task 1 controller, polychrome: max pooling, no dropout, range as 1/m, colour "
+            "from 0.5 m, near-goal weight 3, three seeds",
+            _seeds("maxpool-poly", station="poly", colour_from=0.5, near_goal_weight=3.0),
         ),
         Preset(
             "task1-mono",

@@ -123,10 +123,17 @@ class ScanNet(nn.Module):
 
     def scan_input(self, scan: torch.Tensor) -> torch.Tensor:
         """The scan as the convs see it: the range channel as given (m) or inverted (1/m, where
-        1 mm at 20 cm moves the input 10x as much, relative to its spread, as in metres)."""
-        if self.config.scan_input == "distance":
+        1 mm at 20 cm moves the input 10x as much, relative to its spread, as in metres); with
+        `colour_from`, the colours faded out for near hits."""
+        colour, distance = scan[:, :DISTANCE], scan[:, DISTANCE:]
+        start = self.config.colour_from
+        if start:
+            colour = colour * ((distance - start) / (start / 2)).clamp(0.0, 1.0)
+        if self.config.scan_input == "inverse":
+            distance = distance.clamp_min(0.01).reciprocal()
+        elif not start:
             return scan
-        return torch.cat([scan[:, :DISTANCE], scan[:, DISTANCE:].clamp_min(0.01).reciprocal()], 1)
+        return torch.cat([colour, distance], 1)
 
     def features(self, scan: torch.Tensor) -> torch.Tensor:
         """The last conv's output after its ReLU, (B, C, L), by the reference modules."""

@@ -116,6 +116,7 @@ def _card(
         f"standardised as {train['normalise']}, loss {train['loss']}, seed {train['seed']}); "
         f"best epoch {info.get('best_epoch')} of {len(info.get('history', []))}.",
         *_turns(model, train),
+        *_colour_and_weight(model, train),
         *_control_fit(info),
         *[f"* {note}" for note in notes],
         "",
@@ -197,6 +198,22 @@ def _turns(model: ModelConfig, train: dict) -> list[str]:
             "the scan turned evenly round (`--estimate-turns`)"
         )
     return [f"* Turned scans: {'; '.join(parts)}."] if parts else []
+
+
+def _colour_and_weight(model: ModelConfig, train: dict) -> list[str]:
+    """The card's lines on colour seen only far off, and on the near-goal weighting."""
+    lines = []
+    if model.colour_from:
+        lines.append(
+            f"* Colour: seen only for hits at least {model.colour_from:g} m away, fading in over "
+            f"the next {model.colour_from / 2:g} m (`--colour-from`); nearer, the range alone."
+        )
+    if train.get("near_goal_weight", 1) != 1:
+        lines.append(
+            f"* Near-goal weight: the command's MSE counts {train['near_goal_weight']:g}x within "
+            "10 cm of the goal (`--near-goal-weight`)."
+        )
+    return lines
 
 
 def _control_fit(info: dict) -> list[str]:

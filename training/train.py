@@ -135,7 +135,7 @@ def _check_resumable(info: dict[str, Any], config: TrainConfig, identity: str, o
         raise CheckpointError(
             f"{out} holds a checkpoint of the {stored.model.name} network; this run asks for "
             f"{config.model.name}: pass another --out, or the same network options (--arch, "
-            "--dropout, --goal-join, --scan-input, --estimate-turns) to resume it"
+            "--dropout, --goal-join, --scan-input, --colour-from, --estimate-turns) to resume it"
         )
     fixed = {k: v for k, v in stored.to_dict().items() if k not in RESUMABLE_CHANGES}
     asked = {k: v for k, v in config.to_dict().items() if k not in RESUMABLE_CHANGES}

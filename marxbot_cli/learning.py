@@ -220,8 +220,8 @@ def _experiment(command: ExperimentCommand) -> int:
             print(
                 f"{preset.name:12s} {preset.description}\n{'':14s}{preset.data_runs} expert runs "
                 f"per dataset, the {preset.recipe} recipe, {preset.eval_runs} closed-loop runs; "
-                f"about {preset.minutes():.0f} min on the 2-core Xeon (AVX-512) of "
-                "docs/BENCHMARKS.md, about 2-4x that on a 2-core AMD EPYC (AVX2)"
+                f"about {preset.minutes():.0f} min on the 2-core AMD EPYC (AVX2) of "
+                "docs/BENCHMARKS.md, about half that on its 2-core Xeon (AVX-512)"
             )
             for t in preset.trainings:
                 what = f"{t.arch}, dropout {t.dropout}, range as {t.scan_input}, {t.loss}, " \

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from marxbot_mj.episode import DEFAULT_EXPERT, EpisodeConfig
 
@@ -75,22 +76,48 @@ class Preset:
         return self.eval_seed + 1000 if self.rounds_eval_seed is None else self.rounds_eval_seed
 
     def minutes(self) -> float:
-        """Expected wall minutes on the 2-core development machine, from rates measured there
-        (docs/BENCHMARKS.md): expert runs ~80/s with the smooth expert, ~95 steps a run, 70 %
-        of them for training; maximum pooling ~13 000 training samples/s, the baseline ~26 000;
-        closed loop ~100 runs/s for the expert and the network together; a DAgger round ~1000
-        runs and a training on everything so far."""
-        from training.config import RECIPES
+        """Expected wall minutes on the 2-core AMD EPYC VM, from the rates measured there
+        (`RATES`); the Xeon of docs/BENCHMARKS.md takes about half as long."""
+        from training.config import RECIPES, DaggerConfig
 
         epochs = self.max_epochs or RECIPES[self.recipe]["max_epochs"]
-        seconds = 2 * self.data_runs / 80  # the stations' and tasks' datasets, about
+        rounds = DaggerConfig()
+        datasets = {(t.station, t.task, t.expert) for t in self.trainings}
+        seconds = sum(self.data_runs / _expert_rate(expert) for _, _, expert in datasets)
         for t in self.trainings:
-            rate = 26_000 if t.arch == "baseline" else 13_000
-            rounds = range(t.dagger_rounds + 1)
-            runs = sum(self.data_runs + 1000 * k for k in rounds)
-            seconds += epochs * 0.7 * 95 * runs / rate + 1000 * t.dagger_rounds / 40
-            seconds += (2 * self.eval_runs + (34 if self.demos else 0)) / 100 + 20
+            expert = _expert_rate(t.expert)
+            learned = RATES["learned_runs_per_s"][t.task]
+            network = "pose" if t.goal_conditioned and t.goal_join == "pose" else t.arch
+            per_round = rounds.runs_per_round
+            runs = sum(self.data_runs + per_round * k for k in range(t.dagger_rounds + 1))
+            samples = 0.7 * RATES["steps_per_run"][t.task] * runs  # the training split
+            seconds += epochs * samples / RATES["training_samples_per_s"][network] + 20
+            # A round's mixed runs: the learner's last longer and the expert labels every step.
+            seconds += t.dagger_rounds * (
+                per_round / (expert / 2) + rounds.eval_runs * (1 / expert + 1 / learned)
+            )
+            demos = 17 if self.demos else 0
+            seconds += (self.eval_runs + demos) * (1 / expert + 1 / learned) + 45
         return seconds / 60
+
+
+# Rates on the 2-core AMD EPYC VM, quiet, 2026-12-17/18 (the presets' timings.json): a 2000-run
+# dataset of the 'smooth' expert takes 35-41 s, of 'replanning' 367 s; a max pooling training
+# 275-313 s (12 epochs of 137 k samples), a pose network 432-457 s (16 epochs of 126 k, with
+# its control head refit); a Task 1 evaluation of 2000 + 17 starts 146-169 s, expert included.
+# Beside them each training spends ~20 s on its report and each evaluation ~45 s on figures
+# and recordings (the quickstart's 300-run stages: 40-60 s and 52 s).
+RATES: dict[str, Any] = {
+    "expert_runs_per_s": {"replanning": 5.4},  # the others: DEFAULT_EXPERT_RUNS_PER_S
+    "training_samples_per_s": {"baseline": 12_000, "maxpool": 5_600, "pose": 4_500},
+    "learned_runs_per_s": {"fixed_goal": 18, "ring_goal": 7},
+    "steps_per_run": {"fixed_goal": 97, "ring_goal": 89},  # control steps of a dataset run
+}
+DEFAULT_EXPERT_RUNS_PER_S = 50
+
+
+def _expert_rate(expert: str) -> float:
+    return RATES["expert_runs_per_s"].get(expert, DEFAULT_EXPERT_RUNS_PER_S)
 
 
 def _paper_rows() -> tuple[tuple[Training, ...], ...]:

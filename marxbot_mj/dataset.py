@@ -137,7 +137,10 @@ _HELPERS = 4  # threads hashing a block and fsyncing its files while zarr writes
 _WRITE_CONFIG = {"write_empty_chunks": True}
 
 
-def split_assignment(n_runs: int, seed: int, fractions: Sequence[float] = (0.7, 0.15, 0.15)):
+SPLIT_FRACTIONS = (0.7, 0.15, 0.15)  # runs for training, validation, test
+
+
+def split_assignment(n_runs: int, seed: int, fractions: Sequence[float] = SPLIT_FRACTIONS):
     """Split code per run: exact counts (train, validation, test) from a seeded permutation."""
     counts = [int(round(f * n_runs)) for f in fractions[:-1]]
     codes = np.full(n_runs, len(fractions) - 1, dtype=np.uint8)

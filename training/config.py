@@ -145,6 +145,11 @@ class ModelConfig:
         )
 
     @property
+    def colour_fade(self) -> float:
+        """Metres over which the colour fades in beyond `colour_from` (half of it)."""
+        return self.colour_from / 2
+
+    @property
     def estimates_pose(self) -> bool:
         """Whether the network estimates the station's pose (and is trained against it)."""
         return self.goal_conditioned and self.goal_join == "pose"

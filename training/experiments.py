@@ -6,7 +6,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from marxbot_mj.dataset import SPLIT_FRACTIONS
 from marxbot_mj.episode import DEFAULT_EXPERT, EpisodeConfig
+from marxbot_mj.runs import DEMO_POSES
 
 DEFAULT_OUT = Path("logs/experiments")
 DEFAULT_DATA = Path("logs/datasets")
@@ -90,13 +92,13 @@ class Preset:
             network = "pose" if t.goal_conditioned and t.goal_join == "pose" else t.arch
             per_round = rounds.runs_per_round
             runs = sum(self.data_runs + per_round * k for k in range(t.dagger_rounds + 1))
-            samples = 0.7 * RATES["steps_per_run"][t.task] * runs  # the training split
+            samples = SPLIT_FRACTIONS[0] * RATES["steps_per_run"][t.task] * runs
             seconds += epochs * samples / RATES["training_samples_per_s"][network] + 20
             # A round's mixed runs: the learner's last longer and the expert labels every step.
             seconds += t.dagger_rounds * (
                 per_round / (expert / 2) + rounds.eval_runs * (1 / expert + 1 / learned)
             )
-            demos = 17 if self.demos else 0
+            demos = sum(map(len, DEMO_POSES.values())) if self.demos else 0
             seconds += (self.eval_runs + demos) * (1 / expert + 1 / learned) + 45
         return seconds / 60
 

@@ -125,14 +125,14 @@ class ScanNet(nn.Module):
         """The scan as the convs see it: the range channel as given (m) or inverted (1/m, where
         1 mm at 20 cm moves the input 10x as much, relative to its spread, as in metres); with
         `colour_from`, the colours faded out for near hits."""
-        colour, distance = scan[:, :DISTANCE], scan[:, DISTANCE:]
-        start = self.config.colour_from
-        if start:
-            colour = colour * ((distance - start) / (start / 2)).clamp(0.0, 1.0)
-        if self.config.scan_input == "inverse":
-            distance = distance.clamp_min(0.01).reciprocal()
-        elif not start:
+        config = self.config
+        if config.scan_input == "distance" and not config.colour_from:
             return scan
+        colour, distance = scan[:, :DISTANCE], scan[:, DISTANCE:]
+        if config.colour_from:
+            colour = colour * ((distance - config.colour_from) / config.colour_fade).clamp(0, 1)
+        if config.scan_input == "inverse":
+            distance = distance.clamp_min(0.01).reciprocal()
         return torch.cat([colour, distance], 1)
 
     def features(self, scan: torch.Tensor) -> torch.Tensor:

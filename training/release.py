@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from training.checkpoint import FILE_NAME, load_checkpoint, save_checkpoint
-from training.config import ModelConfig
+from training.config import NEAR_GOAL_RADIUS, ModelConfig
 from training.control_fit import fitted_labels
 from training.evaluate import headline
 
@@ -206,12 +206,12 @@ def _colour_and_weight(model: ModelConfig, train: dict) -> list[str]:
     if model.colour_from:
         lines.append(
             f"* Colour: seen only for hits at least {model.colour_from:g} m away, fading in over "
-            f"the next {model.colour_from / 2:g} m (`--colour-from`); nearer, the range alone."
+            f"the next {model.colour_fade:g} m (`--colour-from`); nearer, the range alone."
         )
     if train.get("near_goal_weight", 1) != 1:
         lines.append(
             f"* Near-goal weight: the command's MSE counts {train['near_goal_weight']:g}x within "
-            "10 cm of the goal (`--near-goal-weight`)."
+            f"{NEAR_GOAL_RADIUS * 100:g} cm of the goal (`--near-goal-weight`)."
         )
     return lines
 

@@ -188,12 +188,14 @@ def test_cpu_path_computes_what_the_reference_modules_compute(name, mode, dtype,
         )
 
 
-def test_cpu_path_runs_under_inference_mode():
+@pytest.mark.parametrize("chunk", [256, 48])  # one chunk; several, an uneven last, two workers
+def test_cpu_path_runs_under_inference_mode(chunk, monkeypatch):
+    monkeypatch.setattr(cpu_conv, "CHUNK", chunk)
     fast, reference = _pair("maxpool")
     fast.eval()
     reference.eval()
     with torch.inference_mode():
-        torch.testing.assert_close(fast(_scan(5)), reference(_scan(5)), rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(fast(_scan(130)), reference(_scan(130)), rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("name", ["baseline", "task2", "task2@every"])

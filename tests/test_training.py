@@ -288,6 +288,33 @@ def test_resume_continues_exactly_where_it_stopped(tmp_path, dataset):
         assert torch.equal(value, b.last[key]), key
 
 
+def test_new_runs_use_the_fused_adam_and_older_checkpoints_resume_with_their_own(
+    tmp_path, dataset, monkeypatch
+):
+    config = _config(max_epochs=3)
+    fresh = train(config, dataset.path, tmp_path / "new", progress=False, log=lambda _: None)
+    assert load_checkpoint(fresh).optimizer["param_groups"][0]["fused"] is True
+
+    # A run checkpointed before Adam was fused (its saved settings say so) goes on unfused,
+    # exactly as it would have without the interruption.
+    import training.train as train_module
+
+    def unfused(model, lr):
+        return torch.optim.Adam(model.parameters(), lr=lr)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(train_module, "adam", unfused)
+        straight = train(config, dataset.path, tmp_path / "a", progress=False, log=lambda _: None)
+        train(
+            _config(max_epochs=1), dataset.path, tmp_path / "b", progress=False, log=lambda _: None
+        )
+    resumed = train(config, dataset.path, tmp_path / "b", progress=False, log=lambda _: None)
+    a, b = load_checkpoint(straight), load_checkpoint(resumed)
+    assert b.optimizer["param_groups"][0]["fused"] is None
+    for key, value in a.last.items():
+        assert torch.equal(value, b.last[key]), key
+
+
 def test_a_rerun_of_a_finished_run_keeps_its_report_and_an_extended_one_rewrites_it(
     tmp_path, dataset
 ):

@@ -1,11 +1,11 @@
 """`marxbot-mj bench train`: training speed, and how much of the machine's matmul rate it uses.
 
-For each network, times `train.train_step` (the training loop's own step: shuffled batch gather,
-forward, loss, backward, Adam) at batch 16384 on random in-memory data, and divides the achieved
-FLOP/s (`models.training_flops`: convs and linears, forward and backward) by the float32
-matrix-multiply FLOP/s measured in the same run. The machine this was written on is a shared
-2-core VM whose other tenants come and go, so both rates are the best of several repeats, taken
-in turns; medians are reported beside them.
+For each network, times `train.train_step` (the training loop's own step: forward, loss,
+backward, Adam; the shuffled batch gather is left out) at our recipe's batch of 256 on random
+in-memory data, and divides the achieved FLOP/s (`models.training_flops`: convs and linears,
+forward and backward) by the float32 matrix-multiply FLOP/s measured in the same run. The
+machine this was written on is a shared 2-core VM whose other tenants come and go, so both
+rates are the best of several repeats, taken in turns; medians are reported beside them.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import torch
 from training.config import RECIPES, TrainConfig
 from training.data import SplitData
 from training.models import PRESETS, SCAN_CHANNELS, SCAN_SIZE, build_model, training_flops
-from training.train import keep_freed_memory, loss_function, train_step, with_pose_loss
+from training.train import adam, keep_freed_memory, loss_function, train_step, with_pose_loss
 
 DEFAULT_NETWORKS = ("baseline", "maxpool+dropout")  # the paper's experiment 1 pair
 BATCH_SIZE = RECIPES["ours"]["batch_size"]  # what training runs at by default (paper: 2**14)
@@ -60,7 +60,7 @@ def step_times(
         loss_fn = with_pose_loss(loss_fn, TrainConfig().pose_weight)
     model = build_model(config).train()
     model.use_fast_path = fast
-    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    optimizer = adam(model, lr=1e-3)
     times: list[float] = []
     batches = data.batches(batch_size, generator)
     while len(times) < warmup + steps:

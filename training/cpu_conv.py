@@ -1,19 +1,18 @@
-"""The CPU path of the networks' convolution stack: channels-last GEMMs, hand-written backward.
+"""The CPU path of the networks' convolution stack: oneDNN convolutions on channels-last views.
 
-Channels-last (B, L, C) activations: a conv window of K positions is K*C contiguous floats, so
-im2col is one strided copy and each conv one GEMM (B*L_out, K*C) @ (K*C, C_out). A stride-1
-conv skips im2col: with the padded batch flattened to rows, tap k's inputs are the rows shifted
-by k, a plain matrix view, so the conv is K GEMMs (B*L_pad, C) @ (C, C_out) summed in place
-(the K-fold im2col buffer was most of the baseline's memory traffic). The backward is written
-out so that no autograd pad/slice copies or zero-filled slice gradients are made (where the
-eager modules spend most of their time). It computes what `ScanNet.features` does
-with the reference modules (tests/test_models.py compares them). See docs/TRAINING.md, "Speed".
-"""
+Channels-last (B, L, C) activations are (B, C, 1, L) NHWC tensors without a copy, the layout
+oneDNN's direct convolution kernels take as they are: each layer is `aten.convolution` on the
+circularly padded chunk (no im2col buffer, no reordering), its backward one
+`aten.convolution_backward`. The backward is written out so that no autograd pad/slice copies
+or zero-filled slice gradients are made (where the eager modules spend most of their time).
+It computes what `ScanNet.features` does with the reference modules (tests/test_models.py
+compares them). See docs/TRAINING.md, "Speed"."""
 
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import reduce
 from typing import Any
 
 import torch
@@ -48,106 +47,90 @@ def plan(
             shift, pooling = pp, (pk, ps)
         left = kernel // 2 + stride * shift
         right = max(0, stride * (out_length - 1) + kernel - left - length)
-        if left > length or right > length:
+        if (
+            left > length
+            or right > length
+            or (left + length + right - kernel) // stride != (out_length - 1)
+        ):
             return None
         layers.append(_Layer(kernel, stride, length, out_length, left, right, pooling))
         length = out_length // pooling[1] if pooling else out_length
     return tuple(layers)
 
 
-def _pad(h: torch.Tensor, layer: _Layer) -> torch.Tensor:
-    """(B, L, C) -> (B, left + L + right, C), circularly padded."""
-    length = h.shape[1]
-    parts = [h[:, length - layer.left :]] if layer.left else []
-    parts.append(h)
-    if layer.right:
-        parts.append(h[:, : layer.right])
-    return torch.cat(parts, 1)
+def _padded(rows: int, layer: _Layer, channels: int, like: torch.Tensor) -> torch.Tensor:
+    """An empty (rows, left + L + right, C) buffer for a layer's circularly padded input."""
+    return like.new_empty(rows, layer.left + layer.in_length + layer.right, channels)
 
 
-def _shifted(layer: _Layer) -> bool:
-    """Whether the layer runs as K shifted GEMMs rather than one GEMM on an im2col buffer."""
-    return layer.stride == 1 and layer.pool is None
+def _interior(padded: torch.Tensor, layer: _Layer) -> torch.Tensor:
+    """The unpadded positions of a `_padded` buffer, (B, L, C), a view."""
+    return padded[:, layer.left : layer.left + layer.in_length]
 
 
-def _shifted_rows(padded: torch.Tensor, layer: _Layer) -> tuple[torch.Tensor, int]:
-    """The padded batch as rows (B * L_pad, C), and how many rows each tap's GEMM covers: row r
-    of tap k's view is padded row r + k, so output row r (sample r // L_pad, position
-    r % L_pad) is right wherever that position is < L_out; the other rows are never read."""
-    rows = padded.view(-1, padded.shape[2])
-    return rows, rows.shape[0] - (layer.kernel - 1)
-
-
-def _im2col(h: torch.Tensor, layer: _Layer) -> torch.Tensor:
-    """(B, L, C) -> (B * L_out, K * C): the circularly padded windows, one strided copy.
-
-    (Copying the non-wrapping windows straight from `h` and gathering the rest, to skip the
-    padded copy, measured slower: the gathers cost more than the pad.)
-    """
-    batch, length, channels = h.shape
-    padded = _pad(h, layer)
-    cols = padded.as_strided(
-        (batch, layer.out_length, layer.kernel * channels),
-        (padded.shape[1] * channels, layer.stride * channels, 1),
-    )
-    return cols.contiguous().view(batch * layer.out_length, layer.kernel * channels)
-
-
-def _col2im(gcols: torch.Tensor, layer: _Layer, batch: int, channels: int) -> torch.Tensor:
-    """Adjoint of `_im2col`: (B * L_out, K * C) -> (B, L, C), non-contiguous view."""
-    g = gcols.view(batch, layer.out_length, layer.kernel, channels)
-    length, left, right, s = layer.in_length, layer.left, layer.right, layer.stride
-    padded = gcols.new_empty(batch, left + length + right, channels)
-    end = s * (layer.out_length - 1) + 1
-    # Taps 0..s-1 together cover padded rows [0, s * L_out) once each: assign, no zero fill.
-    for k in range(s):
-        padded[:, k : k + end : s] = g[:, :, k]
-    padded[:, s * layer.out_length :].zero_()
-    for k in range(s, layer.kernel):
-        padded[:, k : k + end : s] += g[:, :, k]
-    return _fold(padded, layer)
+def _wrap(padded: torch.Tensor, layer: _Layer) -> None:
+    """Fill the pad positions of a buffer whose interior is written: the circular padding."""
+    length, left, right = layer.in_length, layer.left, layer.right
+    if left:  # the last `left` positions
+        padded[:, :left] = padded[:, length : length + left]
+    if right:  # the first `right` positions
+        padded[:, left + length :] = padded[:, left : left + right]
 
 
 def _fold(padded: torch.Tensor, layer: _Layer) -> torch.Tensor:
-    """Adjoint of `_pad`, in place: (B, L_pad, C) -> (B, L, C), non-contiguous view."""
+    """Adjoint of the padding, in place: (B, L_pad, C) -> (B, L, C), non-contiguous view."""
     length, left, right = layer.in_length, layer.left, layer.right
     if left:  # the left pad was the last `left` positions
         padded[:, length : length + left] += padded[:, :left]
     if right:  # the right pad was the first `right` positions
         padded[:, left : left + right] += padded[:, left + length :]
-    return padded[:, left : left + length]
+    return _interior(padded, layer)
 
 
 CHUNK = 256  # samples per pass through the conv stack (measured best: 128-256 on 2 cores)
 
 
-def _conv_forward(h, layer: _Layer, weight, bias, out, pooled=None, where=None) -> None:
-    """ReLU(conv) (+ pool) on a chunk into `out` (b, L_out, C_out), or into `pooled`/`where`."""
-    if _shifted(layer):
-        rows, n = _shifted_rows(_pad(h, layer), layer)
-        channels = rows.shape[1]
-        conv = rows.new_empty(rows.shape[0], weight.shape[1])
-        torch.addmm(bias, rows[:n], weight[:channels], out=conv[:n])
-        for k in range(1, layer.kernel):
-            conv[:n].addmm_(rows[k : k + n], weight[k * channels : (k + 1) * channels])
-        per_sample = conv.view(h.shape[0], -1, conv.shape[1])
-        torch.clamp_min(per_sample[:, : layer.out_length], 0.0, out=out)
-        return
-    conv = torch.addmm(bias, _im2col(h, layer), weight, out=out.view(-1, out.shape[2]))
-    if not layer.pool:
-        conv.relu_()
-    else:
-        # ReLU after the pool, on a third of the values: max(relu(a), ...) = relu(max(a, ...)).
-        # (b, L, C) is (b, C, 1, L) channels-last: torch's vectorised NHWC max pool, whose ties
-        # go to the first maximum, as in the reference max_pool1d.
-        def nhwc(t: torch.Tensor) -> torch.Tensor:
-            return t.view(t.shape[0], 1, t.shape[1], t.shape[2]).permute(0, 3, 1, 2)
+def _nhwc(t: torch.Tensor) -> torch.Tensor:
+    """(b, L, C) -> the same memory as a (b, C, 1, L) channels-last (NHWC) tensor."""
+    return t.view(t.shape[0], 1, t.shape[1], t.shape[2]).permute(0, 3, 1, 2)
 
+
+def _blc(t: torch.Tensor) -> torch.Tensor:
+    """Inverse of `_nhwc`: (b, C, 1, L) -> (b, L, C), a view where `t` is channels-last."""
+    return t.permute(0, 2, 3, 1).reshape(t.shape[0], t.shape[3], t.shape[1])
+
+
+def _conv_args(layer: _Layer) -> tuple:
+    """aten.convolution's arguments after (input, weight, bias): the stride; no padding (the
+    input comes padded), dilation 1, not transposed, one group."""
+    return [1, layer.stride], [0, 0], [1, 1], False, [0, 0], 1
+
+
+def _conv_forward(padded, layer: _Layer, weight, bias, out, where=None) -> None:
+    """ReLU(conv) (+ pool) of a padded chunk (b, L_pad, C) into `out` (b, L_next, C_out), and
+    the pool's argmax (each window's first maximum, as the reference max_pool1d) into `where`."""
+    conv = torch.convolution(_nhwc(padded), weight, bias, *_conv_args(layer))
+    if layer.pool:
+        # ReLU after the pool, on a third of the values: max(relu(a), ...) = relu(max(a, ...)).
         kernel, stride = [1, layer.pool[0]], [1, layer.pool[1]]
+        pooled = conv.new_empty(out.shape[0], out.shape[1], out.shape[2])
+        if where is None:
+            where = pooled.new_empty(pooled.shape, dtype=torch.long)
         torch.ops.aten.max_pool2d_with_indices.out(
-            nhwc(out), kernel, stride, [0, 0], [1, 1], False, out=nhwc(pooled), indices=nhwc(where)
+            conv, kernel, stride, [0, 0], [1, 1], False, out=_nhwc(pooled), indices=_nhwc(where)
         )
-        pooled.relu_()
+        conv = _nhwc(pooled)
+    torch.clamp_min(_blc(conv), 0.0, out=out)
+
+
+def _conv_backward(g, padded, layer: _Layer, weight, input_grad: bool):
+    """The gradients of a conv (before its ReLU and pool) from g (b, L_out, C_out): its padded
+    input's folded back (b, L, C; None unless `input_grad`), the weight's and the bias's."""
+    mask = [input_grad, True, True]
+    gin, gw, gb = torch.ops.aten.convolution_backward.default(
+        _nhwc(g.contiguous()), _nhwc(padded), weight, [weight.shape[0]], *_conv_args(layer), mask
+    )
+    return (_fold(_blc(gin), layer) if input_grad else None), gw, gb
 
 
 def _over_chunks(run, batch: int, chunk: int, accumulators=None) -> list:
@@ -185,109 +168,94 @@ def _over_chunks(run, batch: int, chunk: int, accumulators=None) -> list:
 class _ConvStack(torch.autograd.Function):
     """ReLU(conv) layers (one followed by a max pool) on a (B, L, C) input that needs no grad.
 
-    Parameters come as GEMM matrices W (K*C_in, C_out) and biases; returns (B, L_last*C_last).
-    Works through the batch CHUNK samples at a time, forward and backward, so that im2col
-    buffers and gradient temporaries stay in cache; saves each layer's (pooled) ReLU output and
-    recomputes the im2col buffers in the backward pass rather than storing them.
+    Parameters come as conv weights (C_out, C_in, 1, K) and biases; returns (B, L_last*C_last).
+    Works through the batch CHUNK samples at a time, forward and backward, so that temporaries
+    stay in cache. Each layer writes its ReLU output straight into the next layer's padded
+    input buffer, so no pad copies are made; where a backward follows, those buffers are kept
+    for it (they hold the ReLU masks and the convs' inputs).
     """
 
     @staticmethod
     def forward(ctx, x, layers, chunk, *params):  # type: ignore[override]
-        batch = x.shape[0]
-        outs, wheres = [], []  # per layer: the layer's output (pooled if pooling), pool argmax
-        for index, layer in enumerate(layers):
-            channels = params[2 * index].shape[1]
-            length = layer.out_length // layer.pool[1] if layer.pool else layer.out_length
-            outs.append(x.new_empty(batch, length, channels))
-            wheres.append(
-                x.new_empty(batch, length, channels, dtype=torch.long) if layer.pool else None
-            )
+        batch, n = x.shape[0], len(layers)
+        keep = any(ctx.needs_input_grad)  # else only the last layer's output is needed
+        channels = [params[2 * i].shape[1] for i in range(n)]
+        last = layers[-1]
+        last_length = last.out_length // last.pool[1] if last.pool else last.out_length
+        out = x.new_empty(batch, last_length, params[-2].shape[0])
+        inputs = [
+            _padded(batch, layer, c, x) if keep else None
+            for layer, c in zip(layers, channels, strict=True)
+        ]
+        wheres = [
+            x.new_empty(batch, *_interior(inputs[i + 1], layers[i + 1]).shape[1:], dtype=torch.long)
+            if keep and layer.pool and i + 1 < n
+            else None
+            for i, layer in enumerate(layers)
+        ]
 
         def run(rows: slice) -> None:
             h = x[rows]
-            for index, layer in enumerate(layers):
-                weight, bias = params[2 * index], params[2 * index + 1]
-                if layer.pool:
-                    buffer = x.new_empty(h.shape[0], layer.out_length, weight.shape[1])
-                    _conv_forward(
-                        h, layer, weight, bias, buffer, outs[index][rows], wheres[index][rows]
-                    )
-                else:
-                    _conv_forward(h, layer, weight, bias, outs[index][rows])
-                h = outs[index][rows]
+            bufs = [
+                buf[rows] if buf is not None else _padded(len(h), layer, c, x)
+                for buf, layer, c in zip(inputs, layers, channels, strict=True)
+            ]
+            _interior(bufs[0], layers[0]).copy_(h)
+            _wrap(bufs[0], layers[0])
+            for i, layer in enumerate(layers):
+                target = _interior(bufs[i + 1], layers[i + 1]) if i + 1 < n else out[rows]
+                where = wheres[i][rows] if wheres[i] is not None else None
+                _conv_forward(bufs[i], layer, params[2 * i], params[2 * i + 1], target, where)
+                if i + 1 < n:
+                    _wrap(bufs[i + 1], layers[i + 1])
 
         _over_chunks(run, batch, chunk)
         ctx.layers, ctx.chunk = layers, chunk
-        ctx.pooled = [where is not None for where in wheres]
-        ctx.save_for_backward(x, *outs, *[w for w in wheres if w is not None], *params[::2])
-        return outs[-1].view(batch, -1)
+        if keep:
+            ctx.pooled = [where is not None for where in wheres]
+            ctx.save_for_backward(out, *inputs, *[w for w in wheres if w is not None], *params[::2])
+        return out.view(batch, -1)
 
     @staticmethod
     def backward(ctx, grad):  # type: ignore[override]
         layers, n = ctx.layers, len(ctx.layers)
-        saved = ctx.saved_tensors
-        x, outs, rest = saved[0], saved[1 : n + 1], list(saved[n + 1 :])
+        saved = list(ctx.saved_tensors)
+        out, inputs, rest = saved[0], saved[1 : n + 1], saved[n + 1 :]
         wheres = [rest.pop(0) if pooled else None for pooled in ctx.pooled]
         weights = rest
-        batch = x.shape[0]
-        grad = grad.reshape(outs[-1].shape)
+        # Each layer's ReLU output: the next layer's unpadded input, the last's the result.
+        outs = [_interior(inputs[i + 1], layers[i + 1]) for i in range(n - 1)] + [out]
+        grad = grad.reshape(out.shape)
 
-        def run(rows: slice, gw: list[torch.Tensor], gb: list[torch.Tensor]) -> None:
+        def run(rows: slice, gw: list, gb: list) -> None:
             g = grad[rows]
-            for index in reversed(range(n)):
-                layer, out = layers[index], outs[index][rows]
-                g = torch.ops.aten.threshold_backward(g, out, 0.0)
+            for i in reversed(range(n)):
+                layer = layers[i]
+                g = torch.ops.aten.threshold_backward.default(g, outs[i][rows], 0.0)
                 if layer.pool:  # the gradient reaches each window's (first) maximum
                     full = g.new_zeros(g.shape[0], layer.out_length, g.shape[2])
-                    g = full.scatter_(1, wheres[index][rows], g)
-                h = x[rows] if index == 0 else outs[index - 1][rows]
-                if _shifted(layer):
-                    g = _shifted_backward(g, h, layer, weights[index], gw[index], gb[index], index)
-                    continue
-                g = g.reshape(-1, g.shape[-1])
-                gw[index].addmm_(_im2col(h, layer).t(), g)
-                gb[index] += g.sum(0)
-                if index > 0:
-                    gcols = torch.mm(g, weights_t[index])
-                    g = _col2im(gcols, layer, h.shape[0], h.shape[2])
+                    g = full.scatter_(1, wheres[i][rows], g)
+                g, dw, db = _conv_backward(g, inputs[i][rows], layer, weights[i], i > 0)
+                gw[i] = dw if gw[i] is None else gw[i].add_(dw)
+                gb[i] = db if gb[i] is None else gb[i].add_(db)
 
-        weights_t = [w.t().contiguous() for w in weights]
-        partial = _over_chunks(
-            run,
-            batch,
-            ctx.chunk,
-            lambda: (
-                [torch.zeros_like(w) for w in weights],
-                [w.new_zeros(w.shape[1]) for w in weights],
-            ),
-        )
+        partial = _over_chunks(run, out.shape[0], ctx.chunk, lambda: ([None] * n, [None] * n))
         # Sum the workers' partial gradients in worker order: deterministic.
-        gw = [sum(p[0][i] for p in partial) for i in range(n)]
-        gb = [sum(p[1][i] for p in partial) for i in range(n)]
+        gw = [reduce(torch.add, (p[0][i] for p in partial)) for i in range(n)]
+        gb = [reduce(torch.add, (p[1][i] for p in partial)) for i in range(n)]
         grads = [t for pair in zip(gw, gb, strict=True) for t in pair]
         return (None, None, None, *grads)
 
 
-def _shifted_backward(g, h, layer: _Layer, weight, gw, gb, index: int):
-    """`_ConvStack.backward` through a shifted layer: g (b, L_out, C_out) past the ReLU, h its
-    input; adds to the gradients `gw`, `gb`; returns h's gradient (b, L, C), or None for
-    the first layer (its input needs none)."""
-    batch, channels = h.shape[0], h.shape[2]
-    rows, n = _shifted_rows(_pad(h, layer), layer)
-    # Zero where no output position is, so the taps' GEMMs can run over all n rows.
-    g_rows = g.new_empty(batch, rows.shape[0] // batch, g.shape[2])
-    g_rows[:, : layer.out_length] = g
-    g_rows[:, layer.out_length :].zero_()
-    g_rows = g_rows.view(-1, g.shape[2])[:n]
-    for k in range(layer.kernel):
-        gw[k * channels : (k + 1) * channels].addmm_(rows[k : k + n].t(), g_rows)
-    gb += g.sum((0, 1))
-    if index == 0:
-        return None
-    g_padded = rows.new_zeros(rows.shape)
-    for k in range(layer.kernel):
-        g_padded[k : k + n].addmm_(g_rows, weight[k * channels : (k + 1) * channels].t())
-    return _fold(g_padded.view(batch, -1, channels), layer)
+def _batch_statistics(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-channel mean and (biased) variance of (B, L, C) over batch and positions, from the
+    sums and the C x C Gram matrix (single pass; the column reduction over (B*L, C) rows, as
+    `mean(0)` or `var_mean` do it, took several times as long)."""
+    count = x.shape[0] * x.shape[1]
+    mean = x.view(x.shape[0], -1).sum(0).view(x.shape[1], -1).sum(0) / count
+    flat = x.view(count, -1)
+    var = torch.mm(flat.t(), flat).diagonal() / count - mean * mean
+    return mean, var.clamp_min(0.0)
 
 
 def fast_features(model: Any, scan: torch.Tensor) -> torch.Tensor:
@@ -295,32 +263,30 @@ def fast_features(model: Any, scan: torch.Tensor) -> torch.Tensor:
     x = scan.transpose(1, 2).contiguous()  # (B, 180, 4); free when scan is a channels-last view
     norm = model.norm
     with torch.no_grad():
-        flat = x.view(-1, x.shape[-1])
         if norm.training:
-            # Two-pass batch statistics; the sum of squares as a 4x4 Gram matrix, a single GEMM
-            # pass (var_mean's column reduction took 3x as long).
-            mean = flat.mean(0)
-            centred = flat - mean
-            count = flat.shape[0]
-            var = torch.mm(centred.t(), centred).diagonal() / count
+            mean, var = _batch_statistics(x)
             norm.num_batches_tracked.add_(1)
             momentum = norm.momentum
             if momentum is None:  # cumulative average, as nn.BatchNorm1d does
                 momentum = 1.0 / float(norm.num_batches_tracked)
+            count = x.shape[0] * x.shape[1]
             norm.running_mean.lerp_(mean, momentum)
             norm.running_var.lerp_(var * (count / max(count - 1, 1)), momentum)
         else:
             mean, var = norm.running_mean, norm.running_var
-            centred = flat - mean
-        xhat = centred.mul_(torch.rsqrt(var + norm.eps)).view_as(x)
-    # BatchNorm's scale and shift fold into conv1 (exact: conv is linear, the padding circular),
-    # so conv1 needs no input gradient; autograd carries the folded weights' gradients back.
+        rstd = torch.rsqrt(var + norm.eps)
+    # The BatchNorm folds into conv1 (exact: conv is linear, the padding circular). With the
+    # statistics as constants it is x * scale + shift on the raw scan, so no normalised copy is
+    # made and conv1 needs no input gradient; autograd carries the folded weights' gradients
+    # back to the BatchNorm's weight and bias.
+    scale = norm.weight * rstd
+    shift = norm.bias - mean * scale
     first = model.convs[0]
     params: list[torch.Tensor] = []
     for index, conv in enumerate(model.convs):
         weight, bias = conv.weight, conv.bias
         if index == 0:
-            weight = first.weight * norm.weight[None, :, None]
-            bias = first.bias + first.weight.sum(2) @ norm.bias
-        params += [weight.permute(2, 1, 0).reshape(-1, weight.shape[0]), bias]
-    return _ConvStack.apply(xhat, model._plan, CHUNK, *params)
+            weight = first.weight * scale[None, :, None]
+            bias = first.bias + first.weight.sum(2) @ shift
+        params += [weight.unsqueeze(2), bias]
+    return _ConvStack.apply(x, model._plan, CHUNK, *params)

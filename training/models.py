@@ -8,8 +8,9 @@ Two forward paths compute the same function with the same parameters:
 
 * the reference path: plain torch modules (`nn.Conv1d(padding_mode="circular")`, `F.pad` +
   `max_pool1d`), used on GPUs and kept as the definition the tests compare against;
-* the CPU path (`training.cpu_conv`): the conv stack as channels-last GEMMs with a hand-written
-  backward, several times faster on CPU than the modules (docs/TRAINING.md, "Speed").
+* the CPU path (`training.cpu_conv`): the conv stack as oneDNN convolutions on channels-last
+  views with a hand-written backward, several times faster on CPU than the modules
+  (docs/TRAINING.md, "Speed").
 """
 
 from __future__ import annotations

@@ -106,6 +106,15 @@ def keep_freed_memory() -> bool:
     return bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 2**30))
 
 
+def adam(model: torch.nn.Module, lr: float) -> torch.optim.Adam:
+    """The training loop's optimiser: Adam, as torch's fused kernel where there is one (CPU,
+    CUDA): one pass over each parameter instead of a dozen element-wise ops, which took 8 % of
+    a baseline step at batch 256 on the 2-core CPU. Its updates differ from the unfused ones'
+    in the last bit (a different order of the same operations)."""
+    fused = all(p.device.type in ("cpu", "cuda") for p in model.parameters())
+    return torch.optim.Adam(model.parameters(), lr=lr, fused=fused or None)
+
+
 def train_step(model, optimizer, loss_fn, scan, goal, target, turns=None) -> float:
     """One Adam step on one batch (its scans turned by `turns` rays, `ScanNet.forward_parts`);
     returns the batch's loss. (The benchmark times this.)"""
@@ -258,7 +267,7 @@ def train(
         model = build_model(config.model).to(device)
         log(f"{config.model.name}: {parameter_count(model):,} parameters")
         shuffle = torch.Generator(device=device).manual_seed(config.seed + 1)
-        optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+        optimizer = adam(model, config.lr)
         state = {"history": [], "best_epoch": 0, "best_val_loss": math.inf, "stopped": None}
         state["control_fit"] = None  # a pose network's refitted control head: its record
         best = scale.folded(_clone_state(model))

@@ -17,6 +17,7 @@ after `max_steps` commands (the paper's 20 s), a time limit rather than a termin
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -168,6 +169,11 @@ class EpisodeConfig:
     @property
     def expert_config(self) -> ExpertConfig:
         return expert_config(self.expert, self.task)
+
+    def expert_parameters(self) -> dict[str, Any]:
+        """The expert's gains and limits as a dataset records them (JSON types: tuples as
+        lists), so that a stored record compares equal to a fresh one."""
+        return json.loads(json.dumps(asdict(self.expert_config)))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

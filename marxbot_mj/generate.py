@@ -7,7 +7,6 @@ import shutil
 import sys
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import asdict
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -72,7 +71,7 @@ def dataset_attrs(
     for the MuJoCo model `model` the runs are simulated in."""
     return {
         "config": {**config.to_dict(), "policy": policy_name},
-        "expert_parameters": asdict(config.episode.expert_config),
+        "expert_parameters": config.episode.expert_parameters(),
         "versions": versions(),
         "model_hash": model_hash(model),
     }

@@ -265,6 +265,18 @@ def test_refuses_to_overwrite_another_config_without_overwrite(small, tmp_path):
     assert Dataset.open(out).config["seed"] == 2
 
 
+def test_a_folder_made_with_other_expert_gains_is_not_resumed_into(tmp_path, monkeypatch):
+    out = tmp_path / "ds"
+    generate(GenerateConfig(runs=2, seed=1), out, progress=False)
+    made = Dataset.open(out).attrs["expert_parameters"]
+    assert made == GenerateConfig().episode.expert_parameters()
+    other = {**made, "k1": made["k1"] + 1.0}  # the same expert's name, another release's gains
+    monkeypatch.setattr(EpisodeConfig, "expert_parameters", lambda self: other)
+    with pytest.raises(DatasetError, match=r"another expert's parameters \(k1 "):
+        generate(GenerateConfig(runs=2, seed=1), out, progress=False)  # as if to resume it
+    assert Dataset.open(out).num_runs == 2 and Dataset.open(out).attrs["expert_parameters"] == made
+
+
 def test_opening_something_that_is_not_a_dataset(tmp_path):
     with pytest.raises(DatasetError, match="not a dataset"):
         Dataset.open(tmp_path)

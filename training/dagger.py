@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -103,8 +102,7 @@ def _check_round_zero(path: Path, run_set: GenerateConfig) -> None:
         raise ValueError(f"round 0's dataset: {error}") from None
     asked = {**json.loads(json.dumps(run_set.to_dict())), "policy": "expert"}
     differ = differing_keys(dataset.config, asked)
-    gains = json.loads(json.dumps(asdict(run_set.episode.expert_config)))
-    if dataset.attrs.get("expert_parameters") != gains:
+    if dataset.attrs.get("expert_parameters") != run_set.episode.expert_parameters():
         differ.append("expert_parameters")
     if differ:
         raise ValueError(

@@ -9,7 +9,6 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +25,7 @@ def dataset_dir(config: GenerateConfig, root: Path) -> Path:
     episode = config.episode
     key = {
         **config.to_dict(),
-        "expert_parameters": asdict(episode.expert_config),
+        "expert_parameters": episode.expert_parameters(),
         "format_version": DATASET_VERSION,
     }
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]

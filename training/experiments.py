@@ -184,8 +184,8 @@ PRESETS: dict[str, Preset] = {
         Preset(
             "task1-poly",
             "Our Task 1 controller, polychrome: max pooling, no dropout, range as 1/m, colour "
-            "from 0.5 m, near-goal weight 3, three seeds",
-            _seeds("maxpool-poly", station="poly", colour_from=0.5, near_goal_weight=3.0),
+            "from 0.5 m, near-goal weight 10, three seeds",
+            _seeds("maxpool-poly", station="poly", colour_from=0.5, near_goal_weight=10.0),
         ),
         Preset(
             "task1-mono",

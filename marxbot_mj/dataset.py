@@ -260,14 +260,13 @@ class DatasetWriter:
             return False
         # The expert's parameters too: the same expert name with other gains (an older release)
         # would otherwise add runs of another law to the same dataset.
-        for part in ("config", "expert_parameters"):
+        for part, kind in (("config", "config"), ("expert_parameters", "expert's parameters")):
             stored, asked = group.attrs.get(part) or {}, attrs.get(part) or {}
             if _canonical(stored) != _canonical(asked):
                 differ = sorted(k for k in {*stored, *asked} if stored.get(k) != asked.get(k))
                 what = ", ".join(
                     f"{k} {stored.get(k)!r} there, {asked.get(k)!r} asked" for k in differ
                 )
-                kind = "config" if part == "config" else "expert's parameters"
                 raise DatasetError(
                     f"{self.folder} holds a dataset made with another {kind} ({what}); "
                     "pass --overwrite to replace it or choose another --out"

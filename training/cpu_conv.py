@@ -28,6 +28,11 @@ class _Layer:
     right: int
     pool: tuple[int, int] | None  # (kernel, stride) over consecutive output rows, or None
 
+    @property
+    def result_length(self) -> int:
+        """Positions the layer hands on: its output's, pooled where it pools."""
+        return self.out_length // self.pool[1] if self.pool else self.out_length
+
 
 def plan(
     convs: tuple[tuple[int, int, int], ...], pool: tuple[int, int, int, int] | None, length: int
@@ -54,7 +59,7 @@ def plan(
         ):
             return None
         layers.append(_Layer(kernel, stride, length, out_length, left, right, pooling))
-        length = out_length // pooling[1] if pooling else out_length
+        length = layers[-1].result_length
     return tuple(layers)
 
 
@@ -87,7 +92,9 @@ def _fold(padded: torch.Tensor, layer: _Layer) -> torch.Tensor:
     return _interior(padded, layer)
 
 
-CHUNK = 256  # samples per pass through the conv stack (measured best: 128-256 on 2 cores)
+# Samples per pass through the conv stack. With the oneDNN convs, at batch 4096 on the Xeon
+# (2026-12-18), 128 took 10 % longer and 512 2-3 % less; our recipe's batch is one chunk.
+CHUNK = 256
 
 
 def _nhwc(t: torch.Tensor) -> torch.Tensor:
@@ -180,16 +187,14 @@ class _ConvStack(torch.autograd.Function):
         batch, n = x.shape[0], len(layers)
         keep = any(ctx.needs_input_grad)  # else only the last layer's output is needed
         channels = [params[2 * i].shape[1] for i in range(n)]
-        last = layers[-1]
-        last_length = last.out_length // last.pool[1] if last.pool else last.out_length
-        out = x.new_empty(batch, last_length, params[-2].shape[0])
+        out = x.new_empty(batch, layers[-1].result_length, params[-2].shape[0])
         inputs = [
             _padded(batch, layer, c, x) if keep else None
             for layer, c in zip(layers, channels, strict=True)
         ]
         wheres = [
-            x.new_empty(batch, *_interior(inputs[i + 1], layers[i + 1]).shape[1:], dtype=torch.long)
-            if keep and layer.pool and i + 1 < n
+            x.new_empty(batch, layer.result_length, params[2 * i].shape[0], dtype=torch.long)
+            if keep and layer.pool
             else None
             for i, layer in enumerate(layers)
         ]

@@ -108,7 +108,8 @@ class Preset:
 # 275-313 s (12 epochs of 137 k samples), a pose network 432-457 s (16 epochs of 126 k, with
 # its control head refit); a Task 1 evaluation of 2000 + 17 starts 146-169 s, expert included.
 # Beside them each training spends ~20 s on its report and each evaluation ~45 s on figures
-# and recordings (the quickstart's 300-run stages: 40-60 s and 52 s).
+# and recordings (the quickstart's 300-run stages: 40-60 s and 52 s). The training rates are
+# of the code before the step was sped up on 2026-12-18 (~20 % faster since, on the Xeon).
 RATES: dict[str, Any] = {
     "expert_runs_per_s": {"replanning": 5.4},  # the others: DEFAULT_EXPERT_RUNS_PER_S
     "training_samples_per_s": {"baseline": 12_000, "maxpool": 5_600, "pose": 4_500},

@@ -85,10 +85,11 @@ def _wrap(padded: torch.Tensor, layer: _Layer) -> None:
 def _fold(padded: torch.Tensor, layer: _Layer) -> torch.Tensor:
     """Adjoint of the padding, in place: (B, L_pad, C) -> (B, L, C), non-contiguous view."""
     length, left, right = layer.in_length, layer.left, layer.right
+    # add_ on the views: `+=` on a slice would also copy the sum back onto itself.
     if left:  # the left pad was the last `left` positions
-        padded[:, length : length + left] += padded[:, :left]
+        padded[:, length : length + left].add_(padded[:, :left])
     if right:  # the right pad was the first `right` positions
-        padded[:, left : left + right] += padded[:, left + length :]
+        padded[:, left : left + right].add_(padded[:, left + length :])
     return _interior(padded, layer)
 
 

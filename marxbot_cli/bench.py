@@ -93,7 +93,7 @@ class TrainBench:
     )
     networks: str = field(
         default="baseline,maxpool+dropout",
-        metadata={"help": "comma-separated networks (training.models.PRESETS)"},
+        metadata={"help": "comma-separated networks (training.config.NETWORKS)"},
     )
 
     def __post_init__(self) -> None:

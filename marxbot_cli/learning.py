@@ -212,6 +212,26 @@ def _evaluate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     return 0
 
 
+def _describe(preset, training) -> str:
+    """One line of `experiment --list`: what a preset's training trains, on what."""
+    config, episode = preset.train_config(training), training.episode
+    model = config.model
+    what = f"{model.arch}, dropout {model.dropout}, range as {model.scan_input}, {config.loss}, " \
+           f"{episode.station}, {episode.task}, '{episode.expert}' expert"  # fmt: skip
+    if model.colour_from:
+        what += f", colour from {model.colour_from:g} m"
+    if config.near_goal_weight != 1:
+        what += f", near-goal weight {config.near_goal_weight:g}"
+    if model.goal_conditioned:
+        what += f", goal joins at {model.goal_join}"
+    if config.turn_scans:
+        what += ", trained on turned scans"
+    if model.estimate_turns > 1:
+        what += f", estimate averaged over {model.estimate_turns} turns"
+    rounds = f", {training.dagger_rounds} DAgger rounds" if training.dagger_rounds else ""
+    return f"{what}, seed {config.seed}{rounds}"
+
+
 def _experiment(command: ExperimentCommand) -> int:
     from training.experiment import run_experiment
 
@@ -224,20 +244,7 @@ def _experiment(command: ExperimentCommand) -> int:
                 "docs/BENCHMARKS.md, about half that on its 2-core Xeon (AVX-512)"
             )
             for t in preset.trainings:
-                what = f"{t.arch}, dropout {t.dropout}, range as {t.scan_input}, {t.loss}, " \
-                       f"{t.station}, {t.task}, '{t.expert}' expert"  # fmt: skip
-                if t.colour_from:
-                    what += f", colour from {t.colour_from:g} m"
-                if t.near_goal_weight != 1:
-                    what += f", near-goal weight {t.near_goal_weight:g}"
-                if t.goal_conditioned:
-                    what += f", goal joins at {t.goal_join}"
-                if t.turn_scans:
-                    what += ", trained on turned scans"
-                if t.estimate_turns > 1:
-                    what += f", estimate averaged over {t.estimate_turns} turns"
-                rounds = f", {t.dagger_rounds} DAgger rounds" if t.dagger_rounds else ""
-                print(f"{'':14s}- {t.name}: {what}, seed {t.seed}{rounds}")
+                print(f"{'':14s}- {t.name}: {_describe(preset, t)}")
         return 0
     preset = PRESETS[command.name]
     overrides = {

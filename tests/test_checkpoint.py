@@ -8,16 +8,17 @@ from safetensors.torch import save_file
 
 from training import checkpoint as ckpt
 from training.checkpoint import CheckpointError, load_checkpoint, load_model, save_checkpoint
-from training.models import PRESETS, build_model
+from training.config import NETWORKS
+from training.models import build_model
 
 
 def _saved(tmp_path, name="maxpool+dropout"):
     torch.manual_seed(0)
-    model = build_model(PRESETS[name])
+    model = build_model(NETWORKS[name])
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
     model(torch.rand(8, 4, 180)).sum().backward()
     optimizer.step()
-    info = {"model": PRESETS[name].to_dict(), "history": [{"epoch": 1, "val_loss": 0.5}]}
+    info = {"model": NETWORKS[name].to_dict(), "history": [{"epoch": 1, "val_loss": 0.5}]}
     rng = {"torch": torch.get_rng_state()}
     path = save_checkpoint(
         tmp_path / "run",
@@ -35,14 +36,14 @@ def test_round_trip(tmp_path):
     assert path == tmp_path / "run" / ckpt.FILE_NAME
     loaded = load_checkpoint(tmp_path / "run")  # the folder or the file
     assert loaded.info["history"] == [{"epoch": 1, "val_loss": 0.5}]
-    assert loaded.model_config == PRESETS["maxpool+dropout"]
+    assert loaded.model_config == NETWORKS["maxpool+dropout"]
     for key, value in model.state_dict().items():
         assert torch.equal(loaded.model[key], value) and torch.equal(loaded.last[key], value)
     restored = load_model(path)
     assert not restored.training
     scan = torch.rand(3, 4, 180)
     torch.testing.assert_close(restored(scan), model.eval()(scan))
-    params = list(build_model(PRESETS["maxpool+dropout"]).parameters())
+    params = list(build_model(NETWORKS["maxpool+dropout"]).parameters())
     fresh = torch.optim.Adam(params, lr=1e-3)
     fresh.load_state_dict(loaded.optimizer)
     for new, old in zip(params, model.parameters(), strict=True):
@@ -55,7 +56,7 @@ def test_round_trip(tmp_path):
 def test_another_architecture_is_refused(tmp_path):
     path, _, _, _ = _saved(tmp_path)
     with pytest.raises(CheckpointError, match="maxpool\\+dropout network, not the baseline"):
-        load_model(path, PRESETS["baseline"])
+        load_model(path, NETWORKS["baseline"])
 
 
 def test_missing_file_is_a_clear_error(tmp_path):
@@ -86,8 +87,8 @@ def test_safetensors_file_of_someone_else_is_refused(tmp_path):
 
 
 def test_weights_that_do_not_fit_are_refused(tmp_path):
-    model = build_model(PRESETS["baseline"])
-    info = {"model": PRESETS["maxpool"].to_dict()}  # claims another network
+    model = build_model(NETWORKS["baseline"])
+    info = {"model": NETWORKS["maxpool"].to_dict()}  # claims another network
     path = save_checkpoint(tmp_path / "x.safetensors", info, model.state_dict())
     with pytest.raises(CheckpointError, match="do not fit"):
         load_model(path)
@@ -104,12 +105,12 @@ def test_interrupted_write_leaves_the_old_checkpoint(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         save_checkpoint(
             path,
-            {"model": PRESETS["baseline"].to_dict()},
-            build_model(PRESETS["baseline"]).state_dict(),
+            {"model": NETWORKS["baseline"].to_dict()},
+            build_model(NETWORKS["baseline"]).state_dict(),
         )
     assert path.read_bytes() == before
     assert sorted(p.name for p in path.parent.iterdir()) == [path.name]  # no temporary left
-    assert load_checkpoint(path).model_config == PRESETS["maxpool+dropout"]
+    assert load_checkpoint(path).model_config == NETWORKS["maxpool+dropout"]
 
 
 def test_edited_metadata_is_refused(tmp_path):

@@ -139,13 +139,12 @@ def test_task2_dagger_drives_near_the_goal_on_a_memoryless_expert_s_commands():
     from marxbot_mj.docking import NearGoalConfig
     from marxbot_mj.episode import MEMORY_EXPERTS
     from training.control_fit import RELABEL_RADIUS
-    from training.experiment import train_config
     from training.experiments import PRESETS
 
     preset = PRESETS["task2-poly-dagger"]
     for t in preset.trainings:
         assert t.dagger_rounds > 0 and t.episode.expert in MEMORY_EXPERTS
-        config = train_config(t, preset)
+        config = preset.train_config(t)
         assert config.control_expert not in (*MEMORY_EXPERTS, "recorded")
         dagger = DaggerConfig(episode=t.episode, train=config)
         assert not _labels_need_memory(dagger)  # so no warning
@@ -154,12 +153,11 @@ def test_task2_dagger_drives_near_the_goal_on_a_memoryless_expert_s_commands():
 
 
 def test_the_task2_dagger_preset_starts_from_the_task2_preset_s_networks():
-    from training.experiment import train_config
     from training.experiments import PRESETS
 
     plain, dagger = PRESETS["task2-poly"], PRESETS["task2-poly-dagger"]
     for a, b in zip(plain.trainings, dagger.trainings, strict=True):
-        assert train_config(a, plain).to_dict() == train_config(b, dagger).to_dict()
+        assert plain.train_config(a).to_dict() == dagger.train_config(b).to_dict()
         assert a.episode == b.episode and b.dagger_rounds == 2
     assert dagger.rounds_eval_seed not in (dagger.eval_seed, 0)  # unseen by data and final runs
 

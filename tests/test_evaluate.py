@@ -107,6 +107,19 @@ def test_dataset_cache_is_keyed_by_config(tmp_path):
     assert a != dataset_dir(GenerateConfig(EpisodeConfig(station="poly"), runs=10), tmp_path)
 
 
+def test_a_preset_trains_a_goal_conditioned_network_exactly_on_ring_goals():
+    from training.config import ModelConfig
+    from training.experiments import Training
+
+    with pytest.raises(ValueError, match="exactly for ring goals"):
+        Training("task1", ModelConfig("maxpool", goal_conditioned=True))
+    with pytest.raises(ValueError, match="exactly for ring goals"):
+        Training("task2", ModelConfig("maxpool"), EpisodeConfig(task="ring_goal"))
+    for preset in PRESETS.values():
+        for t in preset.trainings:
+            assert preset.train_config(t).model is t.model
+
+
 def test_unknown_preset_names_the_choices():
     with pytest.raises(ValueError, match="quickstart"):
         get_preset("everything")

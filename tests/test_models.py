@@ -9,11 +9,11 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from training import cpu_conv, models
-from training.config import ModelConfig
-from training.models import PRESETS, build_model, parameter_count, training_flops
+from training.config import NETWORKS, ModelConfig
+from training.models import build_model, parameter_count, training_flops
 
 # The presets and the goal joining every fully connected layer.
-CONFIGS = {**PRESETS, "task2@every": ModelConfig("maxpool", 0.5, True, goal_join="every")}
+CONFIGS = {**NETWORKS, "task2@every": ModelConfig("maxpool", 0.5, True, goal_join="every")}
 
 
 def _scan(batch: int, seed: int = 0) -> torch.Tensor:
@@ -74,11 +74,11 @@ def test_the_pose_network_turns_the_goal_into_the_robot_frame_with_its_station_e
 
 def test_goal_input_is_required_exactly_when_goal_conditioned():
     with pytest.raises(ValueError, match="needs a goal"):
-        build_model(PRESETS["task2"])(_scan(2))
+        build_model(NETWORKS["task2"])(_scan(2))
     with pytest.raises(ValueError, match="takes no goal"):
-        build_model(PRESETS["baseline"])(_scan(2), torch.zeros(2, 4))
+        build_model(NETWORKS["baseline"])(_scan(2), torch.zeros(2, 4))
     with pytest.raises(ValueError, match="scan must be"):
-        build_model(PRESETS["baseline"])(torch.zeros(2, 180, 4))
+        build_model(NETWORKS["baseline"])(torch.zeros(2, 180, 4))
 
 
 @pytest.mark.parametrize(
@@ -99,7 +99,7 @@ def test_model_config_is_validated(bad):
 
 
 def test_model_config_round_trips_and_refuses_unknown_keys():
-    config = PRESETS["task2"]
+    config = NETWORKS["task2"]
     assert ModelConfig.from_dict(config.to_dict()) == config
     assert "scan_input" not in config.to_dict()  # the paper's input: configs as written before
     inverse = ModelConfig("maxpool", scan_input="inverse")

@@ -2,7 +2,7 @@
 
 import json
 
-from training.experiments import Training
+from training.experiments import OURS, Training
 from training.report import _dagger_rows, _seed_groups, _seed_rows
 
 
@@ -14,7 +14,10 @@ def _result(name: str, seed: int, docking: float, median_m: float) -> dict:
         "final_heading_error_rad": {"median": 0.01},
         "station_contact_fraction": 0.0,
     }
-    return {"training": Training(name, seed=seed), "closed_loop": {"learned": learned}}
+    return {
+        "training": Training(name, OURS, train={"seed": seed}),
+        "closed_loop": {"learned": learned},
+    }
 
 
 def test_seeds_of_one_network_are_summarised_as_mean_and_spread():
@@ -42,8 +45,8 @@ def test_dagger_trainings_list_their_rounds_as_dagger_json_records_them(tmp_path
     folder.mkdir(parents=True)
     (folder / "dagger.json").write_text(json.dumps({"config": config, "rounds": rounds}))
     results = [
-        {"training": Training("net-seed0", dagger_rounds=1)},
-        {"training": Training("plain")},  # not DAgger: no rows
+        {"training": Training("net-seed0", OURS, dagger_rounds=1)},
+        {"training": Training("plain", OURS)},  # not DAgger: no rows
     ]
     rows = _dagger_rows(results, tmp_path)
     assert "500 starts of seed 1007" in rows[0]

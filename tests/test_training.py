@@ -14,10 +14,10 @@ import torch.nn.functional as F
 from marxbot_cli.main import main
 from training import bench
 from training.checkpoint import CheckpointError, load_checkpoint, load_model
-from training.config import RECIPES, ModelConfig, TrainConfig
+from training.config import NETWORKS, RECIPES, ModelConfig, TrainConfig
 from training.data import DataError, load_splits, write_synthetic_dataset
 from training.metrics import r2_original, r2_score, regression_metrics, velocities
-from training.models import PRESETS, ScanNet, build_model
+from training.models import ScanNet, build_model
 from training.policy import NetworkPolicy
 from training.targets import TargetScale
 from training.train import (
@@ -272,10 +272,10 @@ def test_early_stopping_restores_the_best_epochs_weights(tmp_path, dataset):
 
 
 def test_resume_continues_exactly_where_it_stopped(tmp_path, dataset):
-    config = _config(model=PRESETS["maxpool+dropout"], max_epochs=4)
+    config = _config(model=NETWORKS["maxpool+dropout"], max_epochs=4)
     straight = train(config, dataset.path, tmp_path / "a", progress=False, log=lambda _: None)
     train(
-        _config(model=PRESETS["maxpool+dropout"], max_epochs=2),
+        _config(model=NETWORKS["maxpool+dropout"], max_epochs=2),
         dataset.path,
         tmp_path / "b",
         progress=False,
@@ -357,7 +357,7 @@ def _train_config(argv: list[str]) -> TrainConfig:
 def test_command_line_arguments(tmp_path, dataset, capsys):
     common = ["--data", str(dataset.path), "--out", "x"]
     config = _train_config([*common, "--arch", "maxpool", "--dropout", "0.5", "--goal-conditioned"])
-    assert config.model == PRESETS["task2"] and config.loss == "mse" and config.seed == 0
+    assert config.model == NETWORKS["task2"] and config.loss == "mse" and config.seed == 0
     assert config.recipe == "ours" and config.batch_size == RECIPES["ours"]["batch_size"]
     paper = _train_config([*common, "--recipe", "paper"])
     assert (paper.batch_size, paper.max_epochs, paper.patience, paper.lr) == (16384, 500, 20, 1e-3)
@@ -370,7 +370,7 @@ def test_command_line_arguments(tmp_path, dataset, capsys):
     run = ["--arch", "maxpool", "--dropout", "0.5", "--loss", "smooth_l1", "--max-epochs", "1"]
     run += ["--batch-size", "128", "--no-progress", "--data", str(dataset.path)]
     run += ["--out", str(tmp_path / "run")]
-    assert _train_config(run).model == PRESETS["maxpool+dropout"]
+    assert _train_config(run).model == NETWORKS["maxpool+dropout"]
     assert main(["train", *run]) == 0
     with pytest.raises(SystemExit):
         main(["train", *common, "--dropout", "1.5"])
@@ -416,7 +416,7 @@ def test_train_config_is_validated():
         TrainConfig(warmup=1.0)
     with pytest.raises(ValueError, match="unknown recipe"):
         TrainConfig(recipe="chef")
-    config = TrainConfig(model=PRESETS["task2"], loss="smooth_l1", seed=3)
+    config = TrainConfig(model=NETWORKS["task2"], loss="smooth_l1", seed=3)
     assert TrainConfig.from_dict(config.to_dict()) == config
     with pytest.raises(ValueError, match="unknown"):
         TrainConfig.from_dict({**config.to_dict(), "epochs": 3})
@@ -438,7 +438,7 @@ def test_r2_and_the_originals_r2():
 
 def test_policy_drives_from_a_checkpoint(tmp_path):
     writer = write_synthetic_dataset(tmp_path / "ring", runs=20, steps_per_run=8, task="ring_goal")
-    config = _config(model=PRESETS["task2"], max_epochs=1)
+    config = _config(model=NETWORKS["task2"], max_epochs=1)
     path = train(config, writer.path, tmp_path / "run", progress=False, log=lambda _: None)
     policy = NetworkPolicy.from_checkpoint(path)
     assert policy.is_goal_conditioned

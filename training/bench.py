@@ -19,9 +19,9 @@ from typing import Any
 
 import torch
 
-from training.config import RECIPES, TrainConfig
+from training.config import NETWORKS, RECIPES, TrainConfig
 from training.data import SplitData
-from training.models import PRESETS, SCAN_CHANNELS, SCAN_SIZE, build_model, training_flops
+from training.models import SCAN_CHANNELS, SCAN_SIZE, build_model, training_flops
 from training.train import adam, keep_freed_memory, loss_function, train_step, with_pose_loss
 
 DEFAULT_NETWORKS = ("baseline", "maxpool+dropout")  # the paper's experiment 1 pair
@@ -45,8 +45,8 @@ def matmul_rate(size: int = 2048, repeats: int = 8) -> list[float]:
 def step_times(
     name: str, batch_size: int, steps: int, warmup: int, fast: bool = True
 ) -> list[float]:
-    """Seconds per training step of network `name` (a key of models.PRESETS)."""
-    config = PRESETS[name]
+    """Seconds per training step of network `name` (a key of config.NETWORKS)."""
+    config = NETWORKS[name]
     generator = torch.Generator().manual_seed(0)
     n = 2 * batch_size  # a pool of samples to draw shuffled batches from, as an epoch does
     data = SplitData(
@@ -93,15 +93,15 @@ def bench_train(
     per sample, and with `reference` the same for the plain torch modules); and
     `matmul_flops_per_s`, `batch_size`, `threads`, `torch`.
     """
-    unknown = [n for n in networks if n not in PRESETS]
+    unknown = [n for n in networks if n not in NETWORKS]
     if unknown:
-        raise ValueError(f"unknown networks {unknown}; choose from {list(PRESETS)}")
+        raise ValueError(f"unknown networks {unknown}; choose from {list(NETWORKS)}")
     steps = max(steps, -(-min_samples // batch_size))
     keep_freed_memory()
     matmul = matmul_rate(matmul_size)
     result: dict[str, Any] = {}
     for name in networks:
-        flops = training_flops(PRESETS[name])
+        flops = training_flops(NETWORKS[name])
         entry: dict[str, Any] = {"flops_per_sample": flops}
         for label, fast in (("", True), ("reference_", False)) if reference else (("", True),):
             times = step_times(name, batch_size, steps, warmup, fast=fast)

@@ -51,7 +51,7 @@ def _positive_int(name: str, value: object) -> None:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Which of the paper's networks (presets: `training.models.PRESETS`)."""
+    """Which of the paper's networks (by name: `NETWORKS`)."""
 
     arch: str = field(
         default="baseline",
@@ -214,6 +214,17 @@ RECIPES: dict[str, dict[str, Any]] = {
 def _from_recipe(name: str, help_text: str) -> dict[str, Any]:
     values = "; ".join(f"{recipe} {settings[name]}" for recipe, settings in RECIPES.items())
     return {"help": f"{help_text} (default from --recipe: {values})"}
+
+
+# The networks by name: the paper's table and Task 2's.
+NETWORKS = {
+    "baseline": ModelConfig("baseline"),
+    "baseline+dropout": ModelConfig("baseline", dropout=0.5),
+    "maxpool": ModelConfig("maxpool"),
+    "maxpool+dropout": ModelConfig("maxpool", dropout=0.5),
+    "task2": ModelConfig("maxpool", dropout=0.5, goal_conditioned=True),
+    "task2@pose": ModelConfig("maxpool", goal_conditioned=True, goal_join="pose"),
+}
 
 
 @dataclass(frozen=True)

@@ -67,37 +67,13 @@ def prepare_data(config: GenerateConfig, root: Path, timer: Timer, threads: int)
     return path
 
 
-def train_config(training: Training, preset: Preset):
-    from training.config import ModelConfig, TrainConfig
-
-    model = ModelConfig(
-        training.arch,
-        dropout=training.dropout,
-        goal_conditioned=training.goal_conditioned,
-        goal_join=training.goal_join,
-        scan_input=training.scan_input,
-        colour_from=training.colour_from,
-        estimate_turns=training.estimate_turns,
-    )
-    return TrainConfig(
-        model=model,
-        turn_scans=training.turn_scans,
-        near_goal_weight=training.near_goal_weight,
-        recipe=preset.recipe,
-        loss=training.loss,
-        max_epochs=preset.max_epochs,
-        patience=preset.patience,
-        seed=training.seed,
-    )
-
-
 def train_one(training: Training, preset: Preset, data: Path, out: Path, timer: Timer) -> Path:
     """The training's checkpoint: trained on `data`, or by DAgger rounds from data like it."""
     from training.config import DaggerConfig
     from training.dagger import run_dagger
     from training.train import train
 
-    config = train_config(training, preset)
+    config = preset.train_config(training)
     if not training.dagger_rounds:
         if _trained(out, config):  # reused: no training time is added
             return train(config, data, out)

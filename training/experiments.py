@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from marxbot_mj.dataset import SPLIT_FRACTIONS
-from marxbot_mj.episode import DEFAULT_EXPERT, EpisodeConfig
+from marxbot_mj.episode import EpisodeConfig
 from marxbot_mj.runs import DEMO_POSES
+from training.config import NETWORKS, ModelConfig, TrainConfig
 
 DEFAULT_OUT = Path("logs/experiments")
 DEFAULT_DATA = Path("logs/datasets")
@@ -29,32 +31,24 @@ PAPER_CLOSED_LOOP = {"mono": (0.04, 0.12), "poly": (0.015, 0.05)}
 
 @dataclass(frozen=True)
 class Training:
-    """One network to train on one dataset (or by DAgger rounds) and evaluate in closed loop."""
+    """One network to train on one dataset (or by DAgger rounds) and evaluate in closed loop:
+    the network, the episodes it learns from, and its own TrainConfig settings (`train`: loss,
+    seed, ...; the preset gives the recipe, epochs and patience, `Preset.train_config`)."""
 
     name: str
-    arch: str = "maxpool"
-    dropout: float = 0.5
-    loss: str = "mse"
-    station: str = "mono"
-    task: str = "fixed_goal"
+    model: ModelConfig
+    episode: EpisodeConfig = EpisodeConfig()
+    train: Mapping[str, Any] = field(default_factory=dict)
     paper_key: str | None = None  # row of PAPER_R2 it reproduces
-    seed: int = 0  # training seed (weights, dropout, shuffling)
     dagger_rounds: int = 0  # > 0: DAgger rounds after round 0 (training.dagger)
-    expert: str = DEFAULT_EXPERT  # who demonstrates (and, in DAgger, relabels)
-    scan_input: str = "distance"  # the range channel: the paper's metres, or ours, 1/m
-    colour_from: float = 0.0  # colour seen only for hits this far (m) or more; 0: everywhere
-    near_goal_weight: float = 1.0  # the command's MSE weighed so within 10 cm of the goal
-    goal_join: str = "fc1"  # where a goal-conditioned network takes the goal (ModelConfig's)
-    turn_scans: bool = False  # a pose network trained on turned scans (TrainConfig's)
-    estimate_turns: int = 1  # and driving on its estimate averaged over turned scans
 
-    @property
-    def goal_conditioned(self) -> bool:
-        return self.task == "ring_goal"
-
-    @property
-    def episode(self) -> EpisodeConfig:
-        return EpisodeConfig(task=self.task, station=self.station, expert=self.expert)
+    def __post_init__(self) -> None:
+        if self.model.goal_conditioned != (self.episode.task == "ring_goal"):
+            raise ValueError(
+                f"{self.name}: the network must be goal-conditioned exactly for ring goals (task "
+                f"{self.episode.task}, goal_conditioned {self.model.goal_conditioned})"
+            )
+        object.__setattr__(self, "train", dict(self.train))  # a copy, and picklable (ray)
 
 
 @dataclass(frozen=True)
@@ -72,6 +66,16 @@ class Preset:
     demos: bool = True
     notes: tuple[str, ...] = field(default_factory=tuple)
 
+    def train_config(self, training: Training) -> TrainConfig:
+        """What `training` is trained with under this preset."""
+        return TrainConfig(
+            model=training.model,
+            recipe=self.recipe,
+            max_epochs=self.max_epochs,
+            patience=self.patience,
+            **training.train,
+        )
+
     @property
     def rounds_check_seed(self) -> int:
         """The seed of the DAgger rounds' own closed-loop checks, apart from the final runs'."""
@@ -84,15 +88,15 @@ class Preset:
 
         epochs = self.max_epochs or RECIPES[self.recipe]["max_epochs"]
         rounds = DaggerConfig()
-        datasets = {(t.station, t.task, t.expert) for t in self.trainings}
-        seconds = sum(self.data_runs / _expert_rate(expert) for _, _, expert in datasets)
+        datasets = {t.episode for t in self.trainings}
+        seconds = sum(self.data_runs / _expert_rate(e.expert) for e in datasets)
         for t in self.trainings:
-            expert = _expert_rate(t.expert)
-            learned = RATES["learned_runs_per_s"][t.task]
-            network = "pose" if t.goal_conditioned and t.goal_join == "pose" else t.arch
+            expert = _expert_rate(t.episode.expert)
+            learned = RATES["learned_runs_per_s"][t.episode.task]
+            network = "pose" if t.model.estimates_pose else t.model.arch
             per_round = rounds.runs_per_round
             runs = sum(self.data_runs + per_round * k for k in range(t.dagger_rounds + 1))
-            samples = SPLIT_FRACTIONS[0] * RATES["steps_per_run"][t.task] * runs
+            samples = SPLIT_FRACTIONS[0] * RATES["steps_per_run"][t.episode.task] * runs
             seconds += epochs * samples / RATES["training_samples_per_s"][network] + 20
             # A round's mixed runs: the learner's last longer and the expert labels every step.
             seconds += t.dagger_rounds * (
@@ -123,20 +127,35 @@ def _expert_rate(expert: str) -> float:
     return RATES["expert_runs_per_s"].get(expert, DEFAULT_EXPERT_RUNS_PER_S)
 
 
+# The episodes of the paper's experiments.
+MONO, POLY = EpisodeConfig(station="mono"), EpisodeConfig(station="poly")
+RING_GOALS = EpisodeConfig(task="ring_goal", station="poly")
+
+
 def _paper_rows() -> tuple[tuple[Training, ...], ...]:
     exp1 = (
-        Training("baseline", arch="baseline", dropout=0.0, paper_key="baseline"),
-        Training("baseline+dropout", arch="baseline", dropout=0.5),
-        Training("maxpool", arch="maxpool", dropout=0.0),
-        Training("maxpool+dropout", paper_key="maxpool+dropout"),
+        Training("baseline", NETWORKS["baseline"], paper_key="baseline"),
+        Training("baseline+dropout", NETWORKS["baseline+dropout"]),
+        Training("maxpool", NETWORKS["maxpool"]),
+        Training("maxpool+dropout", NETWORKS["maxpool+dropout"], paper_key="maxpool+dropout"),
     )
     exp2 = (
         Training(
-            "maxpool+dropout-smoothl1", loss="smooth_l1", paper_key="maxpool+dropout smooth_l1"
+            "maxpool+dropout-smoothl1",
+            NETWORKS["maxpool+dropout"],
+            train={"loss": "smooth_l1"},
+            paper_key="maxpool+dropout smooth_l1",
         ),
     )
-    exp3 = (Training("maxpool+dropout-poly", station="poly", paper_key="maxpool+dropout poly"),)
-    task2 = (Training("task2-goal-conditioned", station="poly", task="ring_goal"),)
+    exp3 = (
+        Training(
+            "maxpool+dropout-poly",
+            NETWORKS["maxpool+dropout"],
+            POLY,
+            paper_key="maxpool+dropout poly",
+        ),
+    )
+    task2 = (Training("task2-goal-conditioned", NETWORKS["task2"], RING_GOALS),)
     return exp1, exp2, exp3, task2
 
 
@@ -145,23 +164,29 @@ _EXP1, _EXP2, _EXP3, _TASK2 = _paper_rows()
 
 # Our controller: max pooling without dropout, seeing the range as 1/m (docs/TRAINING.md,
 # "What limits strict success").
-OURS = {"arch": "maxpool", "dropout": 0.0, "scan_input": "inverse"}
-
-
-# Our Task 2 controller (docs/results/README.md, Task 2).
+OURS = ModelConfig("maxpool", scan_input="inverse")
+# Our Task 2 controller (docs/results/README.md, Task 2): it estimates the station's pose,
+# learns from the replanning expert on turned scans, and drives on four turns' estimate.
 _TASK2_OURS = {
-    "station": "poly",
-    "task": "ring_goal",
-    "goal_join": "pose",
-    "expert": "replanning",
-    "turn_scans": True,
-    "estimate_turns": 4,
+    "model": replace(OURS, goal_conditioned=True, goal_join="pose", estimate_turns=4),
+    "episode": replace(RING_GOALS, expert="replanning"),
+    "train": {"turn_scans": True},
 }
 
 
-def _seeds(name: str, **kwargs) -> tuple[Training, ...]:
-    """Three trainings of our controller that differ only in their training seed."""
-    return tuple(Training(f"{name}-seed{s}", seed=s, **OURS, **kwargs) for s in range(3))
+def _seeds(
+    name: str,
+    model: ModelConfig,
+    episode: EpisodeConfig,
+    train: Mapping[str, Any] | None = None,
+    **kwargs,
+) -> tuple[Training, ...]:
+    """Three trainings that differ only in their training seed."""
+    train = train or {}
+    return tuple(
+        Training(f"{name}-seed{s}", model, episode, {**train, "seed": s}, **kwargs)
+        for s in range(3)
+    )
 
 
 PRESETS: dict[str, Preset] = {
@@ -186,22 +211,27 @@ PRESETS: dict[str, Preset] = {
             "task1-poly",
             "Our Task 1 controller, polychrome: max pooling, no dropout, range as 1/m, colour "
             "from 0.5 m, near-goal weight 10, three seeds",
-            _seeds("maxpool-poly", station="poly", colour_from=0.5, near_goal_weight=10.0),
+            _seeds(
+                "maxpool-poly",
+                replace(OURS, colour_from=0.5),
+                POLY,
+                {"near_goal_weight": 10.0},
+            ),
         ),
         Preset(
             "task1-mono",
             "Our Task 1 controller, monochrome: max pooling, no dropout, range as 1/m, three seeds",
-            _seeds("maxpool-mono", station="mono"),
+            _seeds("maxpool-mono", OURS, MONO),
         ),
         Preset(
             "dagger-poly",
             "DAgger, polychrome: three rounds after the 'steady' expert's data, three seeds",
-            _seeds("dagger-poly", station="poly", dagger_rounds=3, expert="steady"),
+            _seeds("dagger-poly", OURS, replace(POLY, expert="steady"), dagger_rounds=3),
         ),
         Preset(
             "dagger-mono",
             "DAgger, monochrome: three rounds after the 'steady' expert's data, three seeds",
-            _seeds("dagger-mono", station="mono", dagger_rounds=3, expert="steady"),
+            _seeds("dagger-mono", OURS, replace(MONO, expert="steady"), dagger_rounds=3),
         ),
         Preset(
             "task2-poly",
@@ -226,8 +256,8 @@ PRESETS: dict[str, Preset] = {
             "quickstart",
             "The whole pipeline on small settings: the paper's baseline and our controller",
             (
-                Training("baseline", arch="baseline", dropout=0.0, paper_key="baseline"),
-                Training("maxpool-poly", station="poly", **OURS),
+                Training("baseline", NETWORKS["baseline"], paper_key="baseline"),
+                Training("maxpool-poly", OURS, POLY),
             ),
             data_runs=300,
             eval_runs=100,

@@ -45,16 +45,6 @@ CONVS: dict[str, tuple[tuple[int, int, int], ...]] = {
 POOLS: dict[str, tuple[int, int, int, int] | None] = {"baseline": None, "maxpool": (1, 3, 3, 1)}
 
 
-PRESETS = {
-    "baseline": ModelConfig("baseline"),
-    "baseline+dropout": ModelConfig("baseline", dropout=0.5),
-    "maxpool": ModelConfig("maxpool"),
-    "maxpool+dropout": ModelConfig("maxpool", dropout=0.5),
-    "task2": ModelConfig("maxpool", dropout=0.5, goal_conditioned=True),
-    "task2@pose": ModelConfig("maxpool", goal_conditioned=True, goal_join="pose"),
-}
-
-
 def robot_frame(station: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
     """(N, 8): the goal and the station's origin pose in the robot frame, from the station's
     pose in the robot frame (N, 4: x, y, cos, sin; the heading's cos and sin are normalised)

@@ -15,14 +15,15 @@ import platform
 import tempfile
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from marxbot_mj.episode import DEFAULT_EXPERT, EpisodeConfig
+from marxbot_mj.episode import DEFAULT_EXPERT
 from marxbot_mj.runs import GenerateConfig
-from training.config import ModelConfig, TrainConfig
+from training.config import TrainConfig
 from training.experiment import DEFAULT_DATA, Timer, prepare_data
 from training.experiments import PAPER_R2, PRESETS
 
@@ -52,13 +53,12 @@ def bench_train_to_quality(
     for row in chosen:
         paper_linear, paper_angular = PAPER_R2[row.paper_key]
         data = prepare_data(
-            GenerateConfig(EpisodeConfig(station=row.station, expert=expert), runs=data_runs),
+            GenerateConfig(replace(row.episode, expert=expert), runs=data_runs),
             data_root,
             timer,
             0,
         )
-        model = ModelConfig(row.arch, dropout=row.dropout)
-        config = TrainConfig(model=model, recipe=recipe, loss=row.loss)
+        config = TrainConfig(model=row.model, recipe=recipe, **row.train)
         deadline = 60 * max_minutes
 
         def reached(epoch: dict, lin=paper_linear, ang=paper_angular, deadline=deadline) -> bool:
@@ -87,8 +87,8 @@ def bench_train_to_quality(
 
         entry = {
             "network": row.name,
-            "station": row.station,
-            "loss": row.loss,
+            "station": row.episode.station,
+            "loss": config.loss,
             "paper_r2_original": [paper_linear, paper_angular],
             "seconds_to_paper_r2": None if hit is None else round(hit["wall_s"], 1),
             "epochs_to_paper_r2": None if hit is None else hit["epoch"],

@@ -53,7 +53,13 @@ def _f(value: float | None, digits: int = 3) -> str:
     return "–" if value is None or value != value else f"{value:.{digits}f}"
 
 
-def _offline_rows(results: list[dict], out: Path) -> list[str]:
+def _who(result: dict, who: str) -> str:
+    """A closed-loop row's name: the learned network's, or the expert's on its station."""
+    training = result["training"]
+    return training.name if who == "learned" else f"expert ({training.episode.station})"
+
+
+def _offline_rows(preset: Preset, results: list[dict]) -> list[str]:
     rows = [
         _row(_OFFLINE_COLUMNS),
         _row(["---"] * len(_OFFLINE_COLUMNS)),
@@ -65,7 +71,8 @@ def _offline_rows(results: list[dict], out: Path) -> list[str]:
         lin, ang = val["linear_velocity"], val["angular_velocity"]
         paper = PAPER_R2.get(t.paper_key or "", (None, None))
         rows.append(
-            f"| {t.name} | {t.station} | {t.loss} | {_f(lin['r2'])} | {_f(ang['r2'])} | "
+            f"| {t.name} | {t.episode.station} | {preset.train_config(t).loss} | "
+            f"{_f(lin['r2'])} | {_f(ang['r2'])} | "
             f"{_f(lin['r2_original'])} | {_f(ang['r2_original'])} | "
             f"{_f(paper[0])} | {_f(paper[1])} | "
             f"{metrics['best_epoch']} of {metrics['epochs']} |"
@@ -84,7 +91,7 @@ def _closed_loop_rows(results: list[dict]) -> list[str]:
             pos, head = m["final_position_error_m"], m["final_heading_error_rad"]
             scores = m["command_vs_expert_along_own_trajectory"]
             ratio = m.get("path_length_vs_reference", {}).get("median")
-            name = r["training"].name if who == "learned" else f"expert ({r['training'].station})"
+            name = _who(r, who)
             rows.append(
                 f"| {name} | {m['success_strict']:.1%} | {m['success_docking']:.1%} | "
                 f"{pos['median'] * 100:.2f} [{pos['q25'] * 100:.2f}, {pos['q75'] * 100:.2f}] | "
@@ -132,7 +139,7 @@ def _seed_rows(groups: dict[str, list[dict]]) -> list[str]:
     rows = [_row(_SEED_COLUMNS), _row(["---"] * len(_SEED_COLUMNS))]
     for name, members in groups.items():
         learned = [r["closed_loop"]["learned"] for r in members]
-        seeds = ", ".join(str(r["training"].seed) for r in members)
+        seeds = ", ".join(str(r["training"].train["seed"]) for r in members)
         cells = [
             _spread([m["success_docking"] for m in learned], 100, 1),
             _spread([m["success_strict"] for m in learned], 100, 1),
@@ -155,9 +162,7 @@ def _tolerance_rows(results: list[dict]) -> list[str]:
         for who in ("learned", "expert"):
             found = r["closed_loop"][who].get("success_by_tolerance")
             if found:  # metrics written before it was measured have none
-                name = (
-                    r["training"].name if who == "learned" else f"expert ({r['training'].station})"
-                )
+                name = _who(r, who)
                 rows.append(_row([name, *(f"{found[n]:.1%}" for n in names)]))
     return rows if len(rows) > 2 else []
 
@@ -274,7 +279,7 @@ def write_report(
         "original project called R² (the squared correlation of prediction and target), the number "
         "in the paper's table. Linear velocity (l + r)/2, angular (r − l)/0.15.",
         "",
-        *_offline_rows(results, out),
+        *_offline_rows(preset, results),
         "",
         "## Closed loop",
         "",
@@ -323,7 +328,10 @@ def write_report(
         json.dumps(
             [
                 {
-                    "training": r["training"].__dict__,
+                    "training": r["training"].name,
+                    "episode": r["training"].episode.to_dict(),
+                    "train": preset.train_config(r["training"]).to_dict(),
+                    "dagger_rounds": r["training"].dagger_rounds,
                     "dataset": str(r["data"]),
                     "checkpoint": str(r["checkpoint"]),
                 }

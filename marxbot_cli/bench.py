@@ -12,7 +12,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from marxbot_cli.options import HelpFormatter, add_options, build_or_exit
-from marxbot_mj.episode import DEFAULT_EXPERT, EXPERTS
+from marxbot_mj.episode import EXPERTS
+from training.config import TARGETS
+from training.experiments import PAPER_LABELS
 
 
 @dataclass(frozen=True)
@@ -63,9 +65,15 @@ class QualityBench:
     )
     data_runs: int = field(default=2000, metadata={"help": "expert runs in each dataset"})
     expert: str = field(
-        default=DEFAULT_EXPERT,
-        metadata={"help": "who demonstrates: 'paper' gives the labels the paper's R² was "
-                  "measured on", "choices": EXPERTS},
+        default=PAPER_LABELS["expert"],
+        metadata={"help": "who demonstrates: the paper's law, whose labels the paper's R² was "
+                  "measured on, or one of ours (smooth: our demonstrations)", "choices": EXPERTS},
+    )  # fmt: skip
+    target: str = field(
+        default=PAPER_LABELS["target"],
+        metadata={"help": "the label learned: the law's wheel speeds before the clamp (as the "
+                  "paper's table was, docs/BENCHMARKS.md), or the clamped label our recipe "
+                  "learns (expert_command_clamped)", "choices": TARGETS},
     )  # fmt: skip
 
 
@@ -165,6 +173,7 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             max_minutes=config.max_minutes,
             data_runs=config.data_runs,
             expert=config.expert,
+            target=config.target,
         )
     if output.json:
         output.json.parent.mkdir(parents=True, exist_ok=True)

@@ -65,17 +65,24 @@ def scores_by_band(
     the goal, and (`blank`: rows whose scan hit nothing within its range) for those; with
     sample counts, the RMS error and the targets' standard deviation (m/s, rad/s), which say
     what a low R² means where the targets hardly vary (at the goal), and the gain: the slope
-    of the prediction regressed on the target (how much of the expert's command it gives)."""
+    of the prediction regressed on the target (how much of the expert's command it gives).
+    A last row holds the targets with a wheel at the ±0.30 m/s clamp, whose linear speed is
+    set by the curvature the law asks for (the clamp keeps it); `linear_error_share` is the
+    fraction of all rows' squared linear-speed error that falls in a row's samples."""
     position_error = np.asarray(position_error)
     masks = {f"{lo:g}-{hi:g} m": (position_error >= lo) & (position_error < hi) for lo, hi in BANDS}
     if blank is not None:
         masks["nothing within 1.5 m"] = np.asarray(blank, bool)
+    masks["a wheel at the clamp"] = np.abs(target).max(axis=1) >= C.MAX_WHEEL_SPEED - 1e-6
+    linear_error = (velocities(prediction)[0] - velocities(target)[0]) ** 2
+    total = float(linear_error.sum())
     out = {}
     for name, mask in masks.items():
         scores = command_scores(prediction[mask], target[mask]) if mask.sum() > 1 else {}
         out[name] = {
             "samples": int(mask.sum()),
             **{k: v for k, v in scores.items() if "linear" in k or "angular" in k},
+            "linear_error_share": float(linear_error[mask].sum()) / total if total else None,
         }
         if mask.sum() > 1:
             pairs = zip(velocities(prediction[mask]), velocities(target[mask]), strict=True)

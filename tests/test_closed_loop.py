@@ -107,7 +107,8 @@ def test_command_scores_use_physical_velocities():
 
 def test_commands_are_scored_by_distance_to_the_goal():
     rng = np.random.default_rng(0)
-    target = rng.normal(0, 0.1, (400, 2))
+    target = rng.normal(0, 0.1, (400, 2)).clip(-0.29, 0.29)
+    target[[150, 250, 350]] = [[0.3, 0.1], [-0.3, 0.2], [0.1, 0.3]]  # a wheel at the clamp
     distance = np.repeat([0.01, 0.05, 0.3, 1.0], 100)
     prediction = target.copy()
     prediction[:100] += 0.01  # off by 1 cm/s on both wheels near the goal only
@@ -120,8 +121,12 @@ def test_commands_are_scored_by_distance_to_the_goal():
         "0.1-0.5 m",
         "0.5-inf m",
         "nothing within 1.5 m",
+        "a wheel at the clamp",
     ]
-    assert [b["samples"] for b in bands.values()] == [100, 100, 100, 100, 10]
+    assert [b["samples"] for b in bands.values()] == [100, 100, 100, 100, 10, 3]
+    # all of the linear-speed error is near the goal, none where a wheel is at the clamp
+    shares = [b["linear_error_share"] for b in bands.values()]
+    assert shares == pytest.approx([1, 0, 0, 0, 0, 0])
     near, far = bands["0-0.02 m"], bands["0.5-inf m"]
     assert near["rmse_linear"] == pytest.approx(0.01) and near["rmse_angular"] == pytest.approx(0)
     assert near["r2_linear"] < 1 and far["r2_linear"] == far["r2_angular"] == 1.0

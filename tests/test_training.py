@@ -259,7 +259,7 @@ def test_early_stopping_restores_the_best_epochs_weights(tmp_path, dataset):
     history, best = checkpoint.info["history"], checkpoint.info["best_epoch"]
     assert checkpoint.info["stopped"] == "early_stopping"
     assert len(history) == best + 2
-    val = load_splits(dataset, goal=False)["validation"]
+    val = load_splits(dataset, goal=False, target=config.target)["validation"]
     scan, _, target = next(val.batches(len(val)))
     losses = {}
     for which in ("model", "last"):
@@ -361,11 +361,7 @@ def test_command_line_arguments(tmp_path, dataset, capsys):
     assert config.recipe == "ours" and config.batch_size == RECIPES["ours"]["batch_size"]
     paper = _train_config([*common, "--recipe", "paper"])
     assert (paper.batch_size, paper.max_epochs, paper.patience, paper.lr) == (16384, 500, 20, 1e-3)
-    assert (paper.schedule, paper.normalise, paper.target) == (
-        "constant",
-        "none",
-        "applied_command",
-    )
+    assert (paper.schedule, paper.normalise, paper.target) == ("constant", "none", "expert_command")
     assert _train_config([*common, "--recipe", "paper", "--batch-size", "512"]).batch_size == 512
     run = ["--arch", "maxpool", "--dropout", "0.5", "--loss", "smooth_l1", "--max-epochs", "1"]
     run += ["--batch-size", "128", "--no-progress", "--data", str(dataset.path)]

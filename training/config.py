@@ -196,7 +196,9 @@ RECIPES: dict[str, dict[str, Any]] = {
         "schedule": "constant",
         "warmup": 0.0,
         "normalise": "none",
-        "target": "applied_command",
+        # its networks output the wheels' "target speeds", which Enki clamped: the law's
+        # output before the clamp (the labels of its table: experiments.PAPER_LABELS)
+        "target": "expert_command",
     },
     "ours": {
         "lr": 1e-3,  # measured best at batch 128-256; 2e-3 ties, 3e-4 is slower

@@ -10,7 +10,7 @@ from typing import Any
 from marxbot_mj.dataset import SPLIT_FRACTIONS
 from marxbot_mj.episode import EpisodeConfig
 from marxbot_mj.runs import DEMO_POSES
-from training.config import NETWORKS, ModelConfig, TrainConfig
+from training.config import NETWORKS, RECIPES, ModelConfig, TrainConfig
 
 DEFAULT_OUT = Path("logs/experiments")
 DEFAULT_DATA = Path("logs/datasets")
@@ -22,6 +22,13 @@ PAPER_R2 = {
     "maxpool+dropout smooth_l1": (0.987, 0.575),
     "maxpool+dropout poly": (0.967, 0.684),
 }
+
+# The labels those scores were measured on, as far as we can tell: the paper's Park–Kuipers law's
+# wheel speeds before the ±0.30 m/s clamp (its networks output "wheel target speeds"; Enki
+# clamped them). With these all four rows reach the paper's numbers; with the clamped command,
+# whose linear speed the clamp ties to the turn, the monochrome rows' linear R² stays near 0.98
+# (docs/BENCHMARKS.md, "Training to the paper's quality").
+PAPER_LABELS = {"expert": "paper", "target": RECIPES["paper"]["target"]}
 
 
 # The paper's learned controllers in closed loop, Task 1 (read off its figures; no success rate
@@ -84,7 +91,7 @@ class Preset:
     def minutes(self) -> float:
         """Expected wall minutes on the 2-core AMD EPYC VM, from the rates measured there
         (`RATES`); the Xeon of docs/BENCHMARKS.md takes about half as long."""
-        from training.config import RECIPES, DaggerConfig
+        from training.config import DaggerConfig
 
         epochs = self.max_epochs or RECIPES[self.recipe]["max_epochs"]
         rounds = DaggerConfig()

@@ -114,8 +114,13 @@ def format_table(metrics: dict[str, dict]) -> str:
 
 def format_bands(bands: dict[str, dict[str, float]]) -> str:
     """A plain-text table of R² by distance to the goal (`marxbot_mj.scores.scores_by_band`)."""
-    lines = [f"{'distance to goal':<18}{'samples':>9}{'R² linear':>11}{'R² angular':>12}"]
+    lines = [
+        f"{'distance to goal':<22}{'samples':>9}{'R² linear':>11}{'R² angular':>12}"
+        f"{'share of linear error':>23}"
+    ]
     for name, scores in bands.items():
         lin, ang = scores.get("r2_linear", float("nan")), scores.get("r2_angular", float("nan"))
-        lines.append(f"{name:<18}{scores['samples']:>9}{lin:>11.3f}{ang:>12.3f}")
+        share = scores.get("linear_error_share")  # absent from metrics written before it
+        share = float("nan") if share is None else share
+        lines.append(f"{name:<22}{scores['samples']:>9}{lin:>11.3f}{ang:>12.3f}{share:>23.1%}")
     return "\n".join(lines)

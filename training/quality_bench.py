@@ -2,10 +2,12 @@
 paper's offline validation R² (the original's squared correlation, linear and angular) for its
 row, on this machine, training from scratch on a fresh 2000-run expert dataset.
 
-The clock runs from the start of `train()` (loading the data included) to the end of the first
-epoch whose validation scores reach both of the row's numbers; training stops there. A row that
-does not get there within `max_minutes` (or the recipe's epochs) reports null, with the best
-scores it reached.
+By default the labels are the paper's (`experiments.PAPER_LABELS`): its own law's wheel speeds
+before the clamp; `--expert smooth --target expert_command_clamped` measures on ours. The clock
+runs from the start of `train()` (loading the data included) to the end of the first epoch
+whose validation scores reach both of the row's numbers; training stops there. A row that does
+not get there within `max_minutes` (or the recipe's epochs) reports null, with the best scores
+it reached.
 """
 
 from __future__ import annotations
@@ -21,11 +23,10 @@ from typing import Any
 
 import torch
 
-from marxbot_mj.episode import DEFAULT_EXPERT
 from marxbot_mj.runs import GenerateConfig
 from training.config import TrainConfig
 from training.experiment import DEFAULT_DATA, Timer, prepare_data
-from training.experiments import PAPER_R2, PRESETS
+from training.experiments import PAPER_LABELS, PAPER_R2, PRESETS
 
 ROWS = tuple(t for t in PRESETS["paper"].trainings if t.paper_key)
 
@@ -36,11 +37,14 @@ def bench_train_to_quality(
     recipe: str = "ours",
     max_minutes: float = 15.0,
     data_runs: int = 2000,
-    expert: str = DEFAULT_EXPERT,
+    expert: str = PAPER_LABELS["expert"],
+    target: str | None = PAPER_LABELS["target"],
     data_root: Path = DEFAULT_DATA,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
-    """Train each row's network until it reaches the paper's R²; return the figures."""
+    """Train each row's network until it reaches the paper's R²; return the figures. `expert`
+    and `target` (`TrainConfig.target`; None: the recipe's) make the labels: by default the
+    paper's (`PAPER_LABELS`)."""
     from training.checkpoint import load_checkpoint
     from training.train import train
 
@@ -58,7 +62,7 @@ def bench_train_to_quality(
             timer,
             0,
         )
-        config = TrainConfig(model=row.model, recipe=recipe, **row.train)
+        config = TrainConfig(model=row.model, recipe=recipe, target=target, **row.train)
         deadline = 60 * max_minutes
 
         def reached(epoch: dict, lin=paper_linear, ang=paper_angular, deadline=deadline) -> bool:
@@ -117,6 +121,7 @@ def bench_train_to_quality(
         },
         "recipe": recipe,
         "expert": expert,
+        "target": TrainConfig(recipe=recipe, target=target).target,
         "max_minutes": max_minutes,
         "networks": entries,
     }

@@ -107,7 +107,7 @@ def test_dataset_cache_is_keyed_by_config(tmp_path):
     assert a != dataset_dir(GenerateConfig(EpisodeConfig(station="poly"), runs=10), tmp_path)
 
 
-def test_a_preset_trains_a_goal_conditioned_network_exactly_on_ring_goals():
+def test_a_training_whose_network_task_or_settings_do_not_fit_is_refused():
     from training.config import ModelConfig
     from training.experiments import Training
 
@@ -115,6 +115,10 @@ def test_a_preset_trains_a_goal_conditioned_network_exactly_on_ring_goals():
         Training("task1", ModelConfig("maxpool", goal_conditioned=True))
     with pytest.raises(ValueError, match="exactly for ring goals"):
         Training("task2", ModelConfig("maxpool"), EpisodeConfig(task="ring_goal"))
+    with pytest.raises(ValueError, match=r"\['sead'\] are not TrainConfig settings"):
+        Training("typo", ModelConfig("maxpool"), train={"sead": 1})
+    with pytest.raises(ValueError, match="the preset sets the recipe"):
+        Training("recipe", ModelConfig("maxpool"), train={"recipe": "paper"})
     for preset in PRESETS.values():
         for t in preset.trainings:
             assert preset.train_config(t).model is t.model

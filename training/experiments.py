@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +55,22 @@ class Training:
                 f"{self.name}: the network must be goal-conditioned exactly for ring goals (task "
                 f"{self.episode.task}, goal_conditioned {self.model.goal_conditioned})"
             )
+        unknown = sorted(set(self.train) - _OWN_SETTINGS)
+        if unknown:
+            raise ValueError(
+                f"{self.name}: {unknown} are not TrainConfig settings of a training (the preset "
+                f"sets the recipe, max_epochs and patience); choose from {sorted(_OWN_SETTINGS)}"
+            )
         object.__setattr__(self, "train", dict(self.train))  # a copy, and picklable (ray)
+
+
+# What a Training's `train` may set: TrainConfig's fields less those the preset or the network give.
+_OWN_SETTINGS = {f.name for f in fields(TrainConfig)} - {
+    "model",
+    "recipe",
+    "max_epochs",
+    "patience",
+}
 
 
 @dataclass(frozen=True)

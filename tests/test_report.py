@@ -2,7 +2,7 @@
 
 import json
 
-from training.experiments import OURS, Training
+from training.experiments import OURS, Preset, Training
 from training.report import _dagger_rows, _seed_groups, _seed_rows
 
 
@@ -29,7 +29,8 @@ def test_seeds_of_one_network_are_summarised_as_mean_and_spread():
     ]
     groups = _seed_groups(results)
     assert list(groups) == ["net"] and len(groups["net"]) == 3
-    row = _seed_rows(groups)[2]
+    preset = Preset("p", "seeds", tuple(r["training"] for r in results))
+    row = _seed_rows(preset, groups)[2]
     assert row.startswith("| net | 0, 1, 2 | 93.0 ± 3.0 [90.0, 96.0] |")
     assert "5.00 ± 1.00 [4.00, 6.00]" in row  # median position error, mm
 

@@ -134,12 +134,12 @@ _SEED_COLUMNS = [
 ]
 
 
-def _seed_rows(groups: dict[str, list[dict]]) -> list[str]:
+def _seed_rows(preset: Preset, groups: dict[str, list[dict]]) -> list[str]:
     """Mean ± standard deviation [min, max] over the training seeds of each group."""
     rows = [_row(_SEED_COLUMNS), _row(["---"] * len(_SEED_COLUMNS))]
     for name, members in groups.items():
         learned = [r["closed_loop"]["learned"] for r in members]
-        seeds = ", ".join(str(r["training"].train["seed"]) for r in members)
+        seeds = ", ".join(str(preset.train_config(r["training"]).seed) for r in members)
         cells = [
             _spread([m["success_docking"] for m in learned], 100, 1),
             _spread([m["success_strict"] for m in learned], 100, 1),
@@ -300,7 +300,7 @@ def write_report(
                 "Mean ± standard deviation [min, max] over trainings that differ only in their "
                 "seed (weights, shuffling; the same dataset and closed-loop starts).",
                 "",
-                *_seed_rows(_seed_groups(results)),
+                *_seed_rows(preset, _seed_groups(results)),
                 "",
             ]
             if _seed_groups(results)

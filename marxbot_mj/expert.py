@@ -262,12 +262,16 @@ def wheel_speeds(
     omega = np.asarray(omega, dtype=float)
     half = 0.5 * omega * config.axle
     raw = np.stack([v - half, v + half], axis=-1)
-    peak = np.abs(raw).max(axis=-1, keepdims=True)
-    limit = config.max_wheel_speed
+    return raw, clamp_keeping_curvature(raw, config.max_wheel_speed)
+
+
+def clamp_keeping_curvature(wheels: np.ndarray, limit: float) -> np.ndarray:
+    """(N, 2) wheel speeds scaled by one factor per row so that no wheel exceeds `limit`: v and
+    omega shrink together and the path's curvature is kept (the expert's clamp)."""
+    peak = np.abs(wheels).max(axis=-1, keepdims=True)
     scale = np.where(peak > limit, limit / np.maximum(peak, limit), 1.0)
     # The clip only removes rounding above the limit; the scale already enforces it.
-    clamped = np.clip(raw * scale, -limit, limit)
-    return raw, clamped
+    return np.clip(wheels * scale, -limit, limit)
 
 
 def in_strip(robot_pose: np.ndarray, config: ExpertConfig, margin: float = 0.0) -> np.ndarray:

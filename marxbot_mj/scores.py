@@ -67,8 +67,9 @@ def scores_by_band(
     what a low R² means where the targets hardly vary (at the goal), and the gain: the slope
     of the prediction regressed on the target (how much of the expert's command it gives).
     A last row holds the targets with a wheel at the ±0.30 m/s clamp (or beyond it, for the
-    law's raw output), where the clamped label's linear speed is set by the curvature; `linear_error_share` is the
-    fraction of all rows' squared linear-speed error that falls in a row's samples."""
+    law's raw output), where the clamped label's linear speed is set by the curvature;
+    `linear_error_share` is the fraction of all rows' squared linear-speed error that falls in
+    a row's samples."""
     position_error = np.asarray(position_error)
     masks = {f"{lo:g}-{hi:g} m": (position_error >= lo) & (position_error < hi) for lo, hi in BANDS}
     if blank is not None:

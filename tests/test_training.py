@@ -12,6 +12,7 @@ import torch
 import torch.nn.functional as F
 
 from marxbot_cli.main import main
+from marxbot_mj.expert import clamp_keeping_curvature
 from training import bench
 from training.checkpoint import CheckpointError, load_checkpoint, load_model
 from training.config import NETWORKS, RECIPES, ModelConfig, TrainConfig
@@ -455,8 +456,27 @@ def test_policy_drives_from_a_checkpoint(tmp_path):
     colour = obs.scan_colour.astype(np.float32) / np.float32(255)  # channels R, G, B in [0, 1]
     scan = torch.from_numpy(np.concatenate([colour, obs.scan_distance[..., None]], -1))
     with torch.no_grad():
-        expected = model(scan.transpose(1, 2), torch.from_numpy(obs.goal)).clamp(-0.3, 0.3)
-    np.testing.assert_allclose(speeds, expected.double().numpy(), rtol=1e-6)
+        wheels = model(scan.transpose(1, 2), torch.from_numpy(obs.goal)).double().numpy()
+    assert config.target == "expert_command"  # the paper recipe's: clamped as the law's was
+    np.testing.assert_allclose(speeds, clamp_keeping_curvature(wheels, 0.3), rtol=1e-6)
+
+
+def test_a_network_that_learned_the_raw_law_is_clamped_keeping_the_curvature():
+    class Fixed(torch.nn.Module):  # a "network" that always asks for the same wheel speeds
+        config = ModelConfig("baseline")
+
+        def forward(self, scan, goal=None):
+            return torch.tensor([[1.0, 0.4], [0.1, -0.2]])
+
+    obs = SimpleNamespace(
+        scan_distance=np.full((2, 180), 1.5, np.float32),
+        scan_colour=np.zeros((2, 180, 3), np.uint8),
+        goal=None,
+    )
+    raw = NetworkPolicy(Fixed(), info={"train": {"target": "expert_command"}})(obs)
+    np.testing.assert_allclose(raw, [[0.3, 0.12], [0.1, -0.2]])  # one scale: same curvature
+    clamped = NetworkPolicy(Fixed(), info={"train": {"target": "expert_command_clamped"}})(obs)
+    np.testing.assert_allclose(clamped, [[0.3, 0.3], [0.1, -0.2]], rtol=1e-6)  # per wheel
 
 
 def test_benchmark_reports_rate_and_ratio(tmp_path):

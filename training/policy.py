@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from marxbot_mj.constants import MAX_WHEEL_SPEED
+from marxbot_mj.expert import clamp_keeping_curvature
 from training.checkpoint import load_checkpoint, load_model
 from training.data import scan_features
 
@@ -30,6 +31,11 @@ class NetworkPolicy:
         self.model = model.to(self.device).eval()
         self.info = info or {}
         self.is_goal_conditioned = bool(model.config.goal_conditioned)
+        # A network that learned the law's output before the clamp (the paper recipe's label)
+        # is clamped as that output was, keeping the curvature; one that learned a clamped
+        # label only exceeds ±0.30 m/s by its error, and is cut there per wheel.
+        target = self.info.get("train", {}).get("target")
+        self.keeps_curvature = target == "expert_command"
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> NetworkPolicy:
@@ -47,5 +53,7 @@ class NetworkPolicy:
         if self.is_goal_conditioned:
             goal = torch.as_tensor(np.asarray(obs.goal, dtype=np.float32), device=self.device)
         speeds = self.model(scan.transpose(1, 2), goal)
+        if self.keeps_curvature:
+            return clamp_keeping_curvature(speeds.double().cpu().numpy(), MAX_WHEEL_SPEED)
         speeds = speeds.clamp(-MAX_WHEEL_SPEED, MAX_WHEEL_SPEED)
         return speeds.double().cpu().numpy()

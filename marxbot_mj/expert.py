@@ -335,20 +335,22 @@ class Expert:
         self._side = np.zeros(int(n_runs))  # detour side (+1 / -1) while detouring, else 0
         self._exiting = np.zeros(int(n_runs), dtype=bool)  # driving straight out of the cavity
 
-    def reset_slots(self, slots: np.ndarray) -> None:
-        """New runs start in rows `slots`: forward gear, no detour side."""
+    def _require_reset(self) -> np.ndarray:
+        """The gear flags, once `reset(n_runs)` has sized the expert's per-run state."""
         if self._reverse is None:
             raise RuntimeError("Expert.reset(n_runs) has not been called")
-        self._reverse[slots] = False
+        return self._reverse
+
+    def reset_slots(self, slots: np.ndarray) -> None:
+        """New runs start in rows `slots`: forward gear, no detour side."""
+        self._require_reset()[slots] = False
         self._side[slots] = 0.0
         self._exiting[slots] = False
 
     @property
     def reverse(self) -> np.ndarray:
         """(N,) bool copy of the gear flags used by the last call (True = reverse)."""
-        if self._reverse is None:
-            raise RuntimeError("Expert.reset(n_runs) has not been called")
-        return self._reverse.copy()
+        return self._require_reset().copy()
 
     def __call__(
         self,

@@ -160,18 +160,16 @@ class SmoothExpert(Expert):
     @property
     def mode(self) -> np.ndarray:
         """(N,) int8 copy of the modes used by the last call (FAR, NEAR, BACKOFF, SEARCH)."""
-        if self._reverse is None:
-            raise RuntimeError("Expert.reset(n_runs) has not been called")
+        self._require_reset()
         return self._mode.copy()
 
     @property
     def reverse(self) -> np.ndarray:
         """(N,) bool: the last command came from a law in reverse gear (FAR runs only; the
         near-goal law and the search have no gear)."""
-        if self._reverse is None:
-            raise RuntimeError("Expert.reset(n_runs) has not been called")
+        gear = self._require_reset()
         legs = self._planned & (self._leg != BASE)
-        return (self._mode == FAR) & np.where(legs, self._leg_reverse, self._reverse)
+        return (self._mode == FAR) & np.where(legs, self._leg_reverse, gear)
 
     @property
     def leg(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -420,3 +420,15 @@ def test_search_docks_where_no_turn_could_bring_the_station_into_sight():
     expert.reset(2)
     expert(far, TASK1_GOAL, sees_station=np.zeros(2, bool))
     assert (expert.mode == FAR).all()
+
+
+@pytest.mark.parametrize("expert", [Expert(ExpertConfig()), SmoothExpert(SmoothExpertConfig())])
+def test_per_run_state_before_reset_is_refused(expert):
+    reads = [lambda: expert.reverse, lambda: expert.reset_slots(np.array([0]))]
+    if isinstance(expert, SmoothExpert):
+        reads.append(lambda: expert.mode)
+    for read in reads:
+        with pytest.raises(RuntimeError, match=r"reset\(n_runs\) has not been called"):
+            read()
+    expert.reset(3)
+    assert expert.reverse.shape == (3,) and not expert.reverse.any()

@@ -241,7 +241,7 @@ def _experiment(command: ExperimentCommand) -> int:
                 f"{preset.name:12s} {preset.description}\n{'':14s}{preset.data_runs} expert runs "
                 f"per dataset, the {preset.recipe} recipe, {preset.eval_runs} closed-loop runs; "
                 f"about {preset.minutes():.0f} min on the 2-core AMD EPYC (AVX2) of "
-                "docs/BENCHMARKS.md, about half that on its 2-core Xeon (AVX-512)"
+                "docs/BENCHMARKS.md, about 0.6 of that on its 2-core Xeon (AVX-512)"
             )
             for t in preset.trainings:
                 print(f"{'':14s}- {t.name}: {_describe(preset, t)}")

@@ -131,10 +131,11 @@ def test_unknown_preset_names_the_choices():
 
 @pytest.mark.parametrize(
     "name, measured",
-    # wall minutes on the 2-core AMD EPYC, quiet: whole runs (the quickstart, task1-poly's
-    # timings.json); task2-poly-dagger as the sum of its stages run apart (dataset 6 min; per
-    # seed round 0 ~10, rounds 1 and 2 24-30 each, the final evaluation 13-19)
-    [("quickstart", 3.9), ("task1-poly", 23.3), ("task2-poly-dagger", 240.0)],
+    # wall minutes on the 2-core AMD EPYC, quiet: whole runs (2026-12-23: the quickstart,
+    # task1-poly); task2-poly-dagger (2026-12-17, before the training step was sped up) as the
+    # sum of its stages run apart (dataset 6 min; per seed round 0 ~10, rounds 1 and 2 24-30
+    # each, the final evaluation 13-19)
+    [("quickstart", 2.7), ("task1-poly", 20.8), ("task2-poly-dagger", 240.0)],
 )
 def test_a_preset_s_expected_time_is_near_what_it_took(name, measured):
     # The replanning expert runs ~10x slower than smooth; the estimate must know (it said

@@ -105,7 +105,7 @@ class Preset:
 
     def minutes(self) -> float:
         """Expected wall minutes on the 2-core AMD EPYC VM, from the rates measured there
-        (`RATES`); the Xeon of docs/BENCHMARKS.md takes about half as long."""
+        (`RATES`); the Xeon of docs/BENCHMARKS.md takes 0.55-0.65 of that."""
         from training.config import DaggerConfig
 
         epochs = self.max_epochs or RECIPES[self.recipe]["max_epochs"]
@@ -119,30 +119,34 @@ class Preset:
             per_round = rounds.runs_per_round
             runs = sum(self.data_runs + per_round * k for k in range(t.dagger_rounds + 1))
             samples = SPLIT_FRACTIONS[0] * RATES["steps_per_run"][t.episode.task] * runs
-            seconds += epochs * samples / RATES["training_samples_per_s"][network] + 20
+            seconds += epochs * samples / RATES["training_samples_per_s"][network]
+            seconds += RATES["seconds_per_training"]
             # A round's mixed runs: the learner's last longer and the expert labels every step.
             seconds += t.dagger_rounds * (
                 per_round / (expert / 2) + rounds.eval_runs * (1 / expert + 1 / learned)
             )
             demos = sum(map(len, DEMO_POSES.values())) if self.demos else 0
-            seconds += (self.eval_runs + demos) * (1 / expert + 1 / learned) + 45
+            seconds += (self.eval_runs + demos) * (1 / expert + 1 / learned)
+            seconds += RATES["seconds_per_evaluation"]
         return seconds / 60
 
 
-# Rates on the 2-core AMD EPYC VM, quiet, 2026-12-17/18 (the presets' timings.json): a 2000-run
-# dataset of the 'smooth' expert takes 35-41 s, of 'replanning' 367 s; a max pooling training
-# 275-313 s (12 epochs of 137 k samples), a pose network 432-457 s (16 epochs of 126 k, with
-# its control head refit); a Task 1 evaluation of 2000 + 17 starts 146-169 s, expert included.
-# Beside them each training spends ~20 s on its report and each evaluation ~45 s on figures
-# and recordings (the quickstart's 300-run stages: 40-60 s and 52 s). The training rates are
-# of the code before the step was sped up on 2026-12-18 (~20 % faster since, on the Xeon).
+# Rates on the 2-core AMD EPYC VM, quiet, with the code of 2026-12-18 (the presets'
+# timings.json of 2026-12-23): a 2000-run dataset of the 'smooth' expert takes 30 s, of
+# 'replanning' 367 s (2026-12-17); a max pooling training 280-285 s (12 epochs of 136 k
+# samples), the quickstart's on 300 runs 50 s, its baseline 24 s; a Task 1 evaluation of
+# 2000 + 17 starts 103-121 s, of 100 + 17 33-37 s, expert, figures and recordings included.
+# The pose network's and Task 2's rates are of the code before the step was sped up on
+# 2026-12-18 (not remeasured since).
 RATES: dict[str, Any] = {
     "expert_runs_per_s": {"replanning": 5.4},  # the others: DEFAULT_EXPERT_RUNS_PER_S
-    "training_samples_per_s": {"baseline": 12_000, "maxpool": 5_600, "pose": 4_500},
-    "learned_runs_per_s": {"fixed_goal": 18, "ring_goal": 7},
+    "training_samples_per_s": {"baseline": 17_000, "maxpool": 6_000, "pose": 4_500},
+    "learned_runs_per_s": {"fixed_goal": 37, "ring_goal": 7},
     "steps_per_run": {"fixed_goal": 97, "ring_goal": 89},  # control steps of a dataset run
+    "seconds_per_training": 10,  # beside its epochs: data loading, its report
+    "seconds_per_evaluation": 30,  # beside its runs: figures and recordings
 }
-DEFAULT_EXPERT_RUNS_PER_S = 50
+DEFAULT_EXPERT_RUNS_PER_S = 65
 
 
 def _expert_rate(expert: str) -> float:

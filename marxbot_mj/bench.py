@@ -19,9 +19,23 @@ import numpy as np
 from marxbot_mj import constants as C
 
 
+def cpu_name() -> str:
+    """The CPU's model name (the rates differ 2x between this project's two kinds of VM),
+    else the architecture."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    return f"{line.split(':', 1)[1].strip()} ({platform.machine()})"
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def machine() -> dict[str, Any]:
+    """What a benchmark ran on, for its JSON."""
     return {
-        "cpu": platform.processor() or platform.machine(),
+        "cpu": cpu_name(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),
         "mujoco": mujoco.__version__,

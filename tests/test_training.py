@@ -3,6 +3,8 @@
 import hashlib
 import json
 import math
+import os
+import platform
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -492,7 +494,11 @@ def test_benchmark_reports_rate_and_ratio(tmp_path):
     )
     assert result["baseline"]["samples_per_s"] > 0 and 0 < result["baseline"]["flops_ratio"] < 2
     assert result["matmul_flops_per_s"] > 0
-    assert json.loads((tmp_path / "b.json").read_text())["batch_size"] == 128
+    written = json.loads((tmp_path / "b.json").read_text())
+    assert written["batch_size"] == 128
+    # the CPU named (model and architecture): the two VMs here differ 2x in rate
+    assert platform.machine() in written["machine"]["cpu"]
+    assert written["machine"]["cores"] == os.cpu_count()
 
 
 def test_our_recipe_trains_in_a_standardised_scale_and_saves_wheel_speeds(tmp_path, dataset):

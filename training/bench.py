@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 
+from marxbot_mj.bench import machine
 from training.config import NETWORKS, RECIPES, TrainConfig
 from training.data import SplitData
 from training.models import SCAN_CHANNELS, SCAN_SIZE, build_model, training_flops
@@ -117,6 +118,7 @@ def bench_train(
                 entry[f"{label}samples_per_s"] * entry["flops_per_sample"] / peak
             )
     result.update(
+        machine=machine(),
         matmul_flops_per_s=peak,
         median_matmul_flops_per_s=statistics.median(matmul),
         matmul_size=matmul_size,

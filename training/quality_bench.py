@@ -12,8 +12,6 @@ it reached.
 
 from __future__ import annotations
 
-import os
-import platform
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -23,6 +21,7 @@ from typing import Any
 
 import torch
 
+from marxbot_mj.bench import machine
 from marxbot_mj.runs import GenerateConfig
 from training.config import TrainConfig
 from training.experiment import DEFAULT_DATA, Timer, prepare_data
@@ -114,11 +113,7 @@ def bench_train_to_quality(
             f"{entry['epochs_run']} epochs"
         )
     return {
-        "machine": {
-            "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count(),
-            "torch_threads": torch.get_num_threads(),
-        },
+        "machine": {**machine(), "torch_threads": torch.get_num_threads()},
         "recipe": recipe,
         "expert": expert,
         "target": TrainConfig(recipe=recipe, target=target).target,

@@ -11,6 +11,7 @@ from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
 
+from marxbot_mj.bench import cpu_name
 from training.experiments import PAPER_R2, Preset
 
 _PAPER_CLOSED_LOOP = (
@@ -255,7 +256,7 @@ def write_report(
         preset.description + ".",
         "",
         f"Command: `{command}`; written {datetime.now(UTC):%Y-%m-%d %H:%M} UTC on "
-        f"{platform.machine()} with {os.cpu_count()} CPU cores, "
+        f"{cpu_name()} with {os.cpu_count()} CPU cores, "
         f"Python {platform.python_version()}; "
         + ", ".join(f"{k} {v}" for k, v in versions.items())
         + ".",

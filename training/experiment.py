@@ -94,7 +94,7 @@ def train_one(training: Training, preset: Preset, data: Path, out: Path, timer: 
 def _trained(out: Path, config) -> bool:
     """Whether `out` holds a finished training with this config (train() would only reuse it)."""
     from training.checkpoint import CheckpointError, checkpoint_path, load_checkpoint
-    from training.train import is_finished
+    from training.run_folder import is_finished
 
     if not checkpoint_path(out).exists():
         return False

@@ -10,7 +10,6 @@ epoch's). The run folder (docs/TRAINING.md) holds config.json, checkpoint.safete
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import json
 import math
 import platform
@@ -27,10 +26,18 @@ from tqdm import tqdm
 
 from marxbot_mj.episode import EpisodeConfig
 from training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from training.config import NEAR_GOAL_RADIUS, RESUMABLE_CHANGES, TrainConfig, differing_keys
+from training.config import NEAR_GOAL_RADIUS, TrainConfig
 from training.control_fit import fitted_labels, refit_control, relabel_near_goal
 from training.data import channel_stats, load_splits, open_dataset
 from training.models import SCAN_SIZE, build_model, parameter_count
+from training.run_folder import (
+    RUN_FORMAT,
+    TrainingError,
+    check_resumable,
+    check_run_folder,
+    dataset_identity,
+    is_finished,
+)
 from training.run_report import report, report_is_current
 from training.targets import TargetScale, asinh_loss
 
@@ -138,62 +145,6 @@ def _clone_state(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in model.state_dict().items()}
 
 
-def _check_resumable(info: dict[str, Any], config: TrainConfig, identity: str, out: Path) -> None:
-    stored = TrainConfig.from_dict(info["train"])
-    if stored.model != config.model:
-        raise CheckpointError(
-            f"{out} holds a checkpoint of the {stored.model.name} network; this run asks for "
-            f"{config.model.name}: pass another --out, or the same network options (--arch, "
-            "--dropout, --goal-join, --scan-input, --colour-from, --estimate-turns) to resume it"
-        )
-    fixed = {k: v for k, v in stored.to_dict().items() if k not in RESUMABLE_CHANGES}
-    asked = {k: v for k, v in config.to_dict().items() if k not in RESUMABLE_CHANGES}
-    if fixed != asked:
-        diff = differing_keys(fixed, asked)
-        raise CheckpointError(
-            f"{out} holds a run trained with other settings ({', '.join(diff)}); pass another "
-            "--out, or the same settings to resume it"
-        )
-    if info["dataset"]["identity"] != identity:
-        raise CheckpointError(
-            f"{out} was trained on the dataset at {info['dataset']['path']} "
-            f"(identity {info['dataset']['identity']}), not this one (identity {identity}); "
-            "pass another --out, or that --data to resume it"
-        )
-
-
-class TrainingError(ValueError):
-    """Training cannot go on as asked (a diverging loss, a run folder that is not ours)."""
-
-
-RUN_FILES = {"config.json", "checkpoint.safetensors", "metrics.json", "README.md", "figures"}
-
-
-def check_run_folder(out: Path) -> None:
-    """Refuse an --out holding files a training run does not write (it would overwrite a
-    README.md, a config.json or figures/ of the user's): a run folder holds only RUN_FILES (and
-    the checkpoint's temporary file while it is saved), with our config.json."""
-    if not out.exists():
-        return
-    if not out.is_dir():
-        raise TrainingError(f"--out {out} is a file, not a folder: choose another --out")
-    names = {p.name for p in out.iterdir() if not p.name.startswith("checkpoint.safetensors.")}
-    foreign = sorted(names - RUN_FILES)
-    ours = False
-    if "config.json" in names:
-        try:
-            ours = json.loads((out / "config.json").read_text()).get("format") == RUN_FORMAT
-        except (OSError, ValueError):
-            ours = False
-    if foreign or (names and not ours):
-        listed = ", ".join(foreign or sorted(names))
-        raise TrainingError(
-            f"--out {out} holds files a training run did not write ({listed}); choose an empty "
-            "or new folder"
-        )
-
-
-RUN_FORMAT = "marxbot-mj-training-run"
 MIN_STEPS_PER_EPOCH = 10
 
 
@@ -209,18 +160,178 @@ def learning_rate(config: TrainConfig, step: int, total: int) -> float:
     return config.lr * 0.5 * (1 + math.cos(math.pi * done))
 
 
-def _dataset_identity(datasets: list) -> str:
-    if len(datasets) == 1:
-        return datasets[0].identity
-    text = json.dumps([d.identity for d in datasets])
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+def _fresh_state() -> dict[str, Any]:
+    """What a run's checkpoint records of its progress, before its first epoch."""
+    state = {"history": [], "best_epoch": 0, "best_val_loss": math.inf, "stopped": None}
+    state["control_fit"] = None  # a pose network's refitted control head: its record
+    return state
 
 
-def is_finished(state: dict, config: TrainConfig) -> bool:
-    """Whether a run in `state` (a checkpoint's info) has nothing left to do under `config`: a
-    larger --max-epochs extends a run that its epoch cap stopped."""
-    stopped, epochs = state.get("stopped"), len(state.get("history", []))
-    return stopped is not None and (stopped != "max_epochs" or epochs >= config.max_epochs)
+def _resume(ckpt_file: Path, config: TrainConfig, identity: str, model, optimizer, shuffle, device):
+    """Load a run's checkpoint into `model`, `optimizer` and the random generators, for the
+    next epoch; return its (state, target scale, best weights)."""
+    out = ckpt_file.parent
+    ckpt = load_checkpoint(ckpt_file)
+    check_resumable(ckpt.info, config, identity, out)
+    state = {k: ckpt.info.get(k, default) for k, default in _fresh_state().items()}
+    if state["control_fit"] and not config.control_epochs:
+        raise CheckpointError(
+            f"{out} holds a run whose control head was refitted on the true poses "
+            f"({state['control_fit']['epochs']} epochs); the jointly trained head was "
+            "not kept, so --control-epochs 0 cannot bring it back: train into another "
+            "--out, or pass --overwrite"
+        )
+    scale = TargetScale(config.normalise, state=ckpt.info["target_scale"])
+    best = ckpt.model
+    model.load_state_dict(ckpt.last)
+    if ckpt.optimizer is not None:
+        optimizer.load_state_dict(ckpt.optimizer)
+    torch.set_rng_state(ckpt.rng["torch"])
+    if "cuda" in ckpt.rng and device.type == "cuda":
+        torch.cuda.set_rng_state(ckpt.rng["cuda"], device)
+    shuffle.set_state(ckpt.rng["shuffle"])
+    if not is_finished(state, config):
+        state["stopped"] = None  # resumed with a larger --max-epochs
+        state["control_fit"] = None
+    return state, scale, best
+
+
+def _run_info(config: TrainConfig, dirs: list, datasets: list, splits, scale, init_from, model):
+    """What the run's config.json and checkpoint record of how it was made."""
+    return {
+        "model": config.model.to_dict(),
+        "train": config.to_dict(),
+        "dataset": {
+            "path": str(Path(dirs[0]).resolve()),
+            "paths": [str(Path(d).resolve()) for d in dirs],
+            "identity": dataset_identity(datasets),
+            "task": datasets[0].config.get("task"),
+            "station": datasets[0].config.get("station"),
+            "episode": {
+                k: datasets[0].config[k]
+                for k in EpisodeConfig.__dataclass_fields__
+                if k in datasets[0].config
+            },
+            "config": datasets[0].config,  # what made the (first) dataset: runs, seed, ...
+        },
+        "normalisation": {
+            "input": "BatchNorm1d(4) over channels R, G, B, distance (m); its running "
+            "statistics are model/norm.* in the weights",
+            "train_channels": channel_stats(splits["train"]),
+            "target": f"{config.target}, trained as {config.normalise}; the saved network's "
+            "last layer outputs wheel speeds (m/s)",
+        },
+        "target_scale": scale.state(),
+        "init_from": None if init_from is None else str(init_from),
+        "parameters": parameter_count(model),
+        "versions": {"torch": torch.__version__, "python": sys.version.split()[0]},
+    }
+
+
+def _training_targets(config: TrainConfig, splits, train_data, scale, loss_fn):
+    """The training split's targets as the loss reads them (the scaled command, then the
+    station's true pose for a pose network, then each sample's weight), and that loss."""
+    pose = config.model.estimates_pose
+    train_loss_fn = with_pose_loss(loss_fn, config.pose_weight) if pose else loss_fn
+    z_train = scale.to_z(train_data.target)
+    if pose:  # the station's true pose, after the command, for the pose loss
+        z_train = torch.cat([z_train, train_data.station.to(z_train)], 1)
+    if config.near_goal_weight != 1:
+        weights = near_goal_weights(splits["train"].position_error, config.near_goal_weight)
+        z_train = torch.cat([z_train, weights.to(z_train)], 1)
+        train_loss_fn = with_sample_weights(train_loss_fn)
+    z_train = z_train.contiguous()
+    return z_train, train_loss_fn
+
+
+def _train_epoch(model, optimizer, loss_fn, data, z_target, shuffle, config, epoch, bar):
+    """One pass of Adam steps over the reshuffled training split, the learning rate on the
+    recipe's schedule; returns (mean batch loss per sample, samples)."""
+    steps_per_epoch = math.ceil(len(data) / config.batch_size)
+    total_steps = steps_per_epoch * config.max_epochs
+    model.train()
+    started, total, seen = time.perf_counter(), 0.0, 0
+    step = (epoch - 1) * steps_per_epoch
+    for scan, goal, target in data.batches(config.batch_size, shuffle, z_target):
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate(config, step, total_steps)
+        turns = None
+        if config.turn_scans:  # a fresh heading per sample and epoch, from the seed
+            turns = torch.randint(SCAN_SIZE, (len(scan),), generator=shuffle, device=scan.device)
+        loss = train_step(model, optimizer, loss_fn, scan, goal, target, turns)
+        step += 1
+        if not math.isfinite(loss):
+            batch = step - (epoch - 1) * steps_per_epoch
+            rate = optimizer.param_groups[0]["lr"]
+            raise TrainingError(
+                f"the loss became {loss} at epoch {epoch}, batch {batch} of "
+                f"{steps_per_epoch} (learning rate {rate:.3g}): the learning rate is "
+                "likely too high, or the data hold non-finite values; the checkpoint of "
+                "the last finished epoch is kept"
+            )
+        total += loss * len(target)
+        seen += len(target)
+        rate = seen / (time.perf_counter() - started)
+        bar.set_postfix_str(f"epoch {epoch} batch loss {loss:.3e} {rate:,.0f} samples/s")
+    return total / seen, seen
+
+
+def _refit_control_head(model, config, splits, train_data, z_train, val, scale, loss_fn, task):
+    """Refit a pose network's control head on the true poses (`training.control_fit`), to the
+    recorded labels or another expert's; returns the refit's record (its validation scores)."""
+    val_data, z_val = val
+    started = time.perf_counter()
+    z_control = z_train[:, :2]
+    if config.control_expert != "recorded":
+        wheels = relabel_near_goal(
+            splits["train"].target.numpy(),
+            train_data.robot_pose,
+            train_data.goal_pose,
+            expert=config.control_expert,
+            task=task,
+            raw=config.target == "expert_command",  # else the command as applied
+        )
+        z_control = scale.to_z(torch.from_numpy(wheels).to(z_train))
+    refit_control(
+        model,
+        train_data.station,
+        train_data.goal,
+        z_control,
+        epochs=config.control_epochs,
+        seed=config.seed,
+        loss_fn=loss_fn,
+    )
+    val_loss, scores = _validate(model, val_data, z_val, scale, loss_fn, config)
+    return {
+        "epochs": config.control_epochs,
+        "expert": config.control_expert,
+        "val_loss": val_loss,
+        **scores,
+        "seconds": time.perf_counter() - started,
+    }
+
+
+def _stop_reason(state: dict, config: TrainConfig, until) -> str | None:
+    """Why the run stops after its last recorded epoch, or None to go on."""
+    epoch = len(state["history"])
+    if until is not None and until(state["history"][-1]):
+        return "target_reached"
+    if epoch - state["best_epoch"] >= config.patience:
+        return "early_stopping"
+    if epoch >= config.max_epochs:
+        return "max_epochs"
+    return None
+
+
+def _warn_if_few_steps(samples: int, batch_size: int, log) -> None:
+    steps_per_epoch = math.ceil(samples / batch_size)
+    if steps_per_epoch < MIN_STEPS_PER_EPOCH:
+        log(
+            f"warning: an epoch is only {steps_per_epoch} optimiser steps (batch "
+            f"{batch_size}, {samples} training samples); networks trained so are "
+            "under-trained in any sensible number of epochs: use a smaller --batch-size "
+            "(--recipe ours) or more data"
+        )
 
 
 def train(
@@ -248,18 +359,11 @@ def train(
     splits = load_splits(
         datasets, goal=config.model.goal_conditioned, target=config.target, station=pose
     )
-    identity = _dataset_identity(datasets)
+    identity = dataset_identity(datasets)
     ckpt_file = out / "checkpoint.safetensors"
     if device.type == "cpu":
         keep_freed_memory()
-    steps_per_epoch = math.ceil(len(splits["train"]) / config.batch_size)
-    if steps_per_epoch < MIN_STEPS_PER_EPOCH:
-        log(
-            f"warning: an epoch is only {steps_per_epoch} optimiser steps (batch "
-            f"{config.batch_size}, {len(splits['train'])} training samples); networks trained "
-            "so are under-trained in any sensible number of epochs: use a smaller --batch-size "
-            "(--recipe ours) or more data"
-        )
+    _warn_if_few_steps(len(splits["train"]), config.batch_size, log)
     scale = TargetScale(config.normalise, splits["train"].target)
     cuda = [torch.cuda.current_device()] if device.type == "cuda" else []
     with torch.random.fork_rng(devices=cuda):  # leaves the caller's random state as it was
@@ -268,81 +372,25 @@ def train(
         log(f"{config.model.name}: {parameter_count(model):,} parameters")
         shuffle = torch.Generator(device=device).manual_seed(config.seed + 1)
         optimizer = adam(model, config.lr)
-        state = {"history": [], "best_epoch": 0, "best_val_loss": math.inf, "stopped": None}
-        state["control_fit"] = None  # a pose network's refitted control head: its record
+        state = _fresh_state()
         best = scale.folded(_clone_state(model))
         if ckpt_file.exists() and not overwrite:
-            ckpt = load_checkpoint(ckpt_file)
-            _check_resumable(ckpt.info, config, identity, out)
-            state = {k: ckpt.info.get(k, state[k]) for k in state}
-            if state["control_fit"] and not config.control_epochs:
-                raise CheckpointError(
-                    f"{out} holds a run whose control head was refitted on the true poses "
-                    f"({state['control_fit']['epochs']} epochs); the jointly trained head was "
-                    "not kept, so --control-epochs 0 cannot bring it back: train into another "
-                    "--out, or pass --overwrite"
-                )
-            scale = TargetScale(config.normalise, state=ckpt.info["target_scale"])
-            best = ckpt.model
-            model.load_state_dict(ckpt.last)
-            if ckpt.optimizer is not None:
-                optimizer.load_state_dict(ckpt.optimizer)
-            torch.set_rng_state(ckpt.rng["torch"])
-            if "cuda" in ckpt.rng and device.type == "cuda":
-                torch.cuda.set_rng_state(ckpt.rng["cuda"], device)
-            shuffle.set_state(ckpt.rng["shuffle"])
-            if not is_finished(state, config):
-                state["stopped"] = None  # resumed with a larger --max-epochs
-                state["control_fit"] = None
+            state, scale, best = _resume(
+                ckpt_file, config, identity, model, optimizer, shuffle, device
+            )
             log(f"resuming {out} after epoch {len(state['history'])}")
         elif init_from is not None:
             model.load_state_dict(scale.unfolded(load_checkpoint(init_from).model))
             log(f"warm start from {init_from}")
         out.mkdir(parents=True, exist_ok=True)
-        info = {
-            "model": config.model.to_dict(),
-            "train": config.to_dict(),
-            "dataset": {
-                "path": str(Path(dirs[0]).resolve()),
-                "paths": [str(Path(d).resolve()) for d in dirs],
-                "identity": identity,
-                "task": datasets[0].config.get("task"),
-                "station": datasets[0].config.get("station"),
-                "episode": {
-                    k: datasets[0].config[k]
-                    for k in EpisodeConfig.__dataclass_fields__
-                    if k in datasets[0].config
-                },
-                "config": datasets[0].config,  # what made the (first) dataset: runs, seed, ...
-            },
-            "normalisation": {
-                "input": "BatchNorm1d(4) over channels R, G, B, distance (m); its running "
-                "statistics are model/norm.* in the weights",
-                "train_channels": channel_stats(splits["train"]),
-                "target": f"{config.target}, trained as {config.normalise}; the saved network's "
-                "last layer outputs wheel speeds (m/s)",
-            },
-            "target_scale": scale.state(),
-            "init_from": None if init_from is None else str(init_from),
-            "parameters": parameter_count(model),
-            "versions": {"torch": torch.__version__, "python": sys.version.split()[0]},
-        }
+        info = _run_info(config, dirs, datasets, splits, scale, init_from, model)
         config_text = {**info, "format": RUN_FORMAT, "data_dir": [str(d) for d in dirs]}
         (out / "config.json").write_text(json.dumps(config_text, indent=2))
         loss_fn = loss_function(config.loss, scale)
-        train_loss_fn = with_pose_loss(loss_fn, config.pose_weight) if pose else loss_fn
         train_data = splits["train"].to(device)
         val_data = splits["validation"].to(device)
-        z_train = scale.to_z(train_data.target)
-        if pose:  # the station's true pose, after the command, for the pose loss
-            z_train = torch.cat([z_train, train_data.station.to(z_train)], 1)
-        if config.near_goal_weight != 1:
-            weights = near_goal_weights(splits["train"].position_error, config.near_goal_weight)
-            z_train = torch.cat([z_train, weights.to(z_train)], 1)
-            train_loss_fn = with_sample_weights(train_loss_fn)
-        z_train = z_train.contiguous()
+        z_train, train_loss_fn = _training_targets(config, splits, train_data, scale, loss_fn)
         z_val = scale.to_z(val_data.target).contiguous()
-        total_steps = steps_per_epoch * config.max_epochs
         bar = tqdm(
             total=config.max_epochs,
             initial=len(state["history"]),
@@ -353,38 +401,16 @@ def train(
         )
         while state["stopped"] is None:
             epoch = len(state["history"]) + 1
-            model.train()
-            started, total, seen = time.perf_counter(), 0.0, 0
-            step = (epoch - 1) * steps_per_epoch
-            for scan, goal, target in train_data.batches(config.batch_size, shuffle, z_train):
-                for group in optimizer.param_groups:
-                    group["lr"] = learning_rate(config, step, total_steps)
-                turns = None
-                if config.turn_scans:  # a fresh heading per sample and epoch, from the seed
-                    turns = torch.randint(
-                        SCAN_SIZE, (len(scan),), generator=shuffle, device=scan.device
-                    )
-                loss = train_step(model, optimizer, train_loss_fn, scan, goal, target, turns)
-                step += 1
-                if not math.isfinite(loss):
-                    batch = step - (epoch - 1) * steps_per_epoch
-                    rate = optimizer.param_groups[0]["lr"]
-                    raise TrainingError(
-                        f"the loss became {loss} at epoch {epoch}, batch {batch} of "
-                        f"{steps_per_epoch} (learning rate {rate:.3g}): the learning rate is "
-                        "likely too high, or the data hold non-finite values; the checkpoint of "
-                        "the last finished epoch is kept"
-                    )
-                total += loss * len(target)
-                seen += len(target)
-                rate = seen / (time.perf_counter() - started)
-                bar.set_postfix_str(f"epoch {epoch} batch loss {loss:.3e} {rate:,.0f} samples/s")
+            started = time.perf_counter()
+            mean_loss, seen = _train_epoch(
+                model, optimizer, train_loss_fn, train_data, z_train, shuffle, config, epoch, bar
+            )
             val_loss, scores = _validate(model, val_data, z_val, scale, loss_fn, config)
             seconds = time.perf_counter() - started
             state["history"].append(
                 {
                     "epoch": epoch,
-                    "train_loss": total / seen,
+                    "train_loss": mean_loss,
                     "val_loss": val_loss,
                     **scores,
                     "seconds": seconds,
@@ -396,12 +422,7 @@ def train(
             if val_loss < state["best_val_loss"]:
                 state["best_val_loss"], state["best_epoch"] = val_loss, epoch
                 best = scale.folded(_clone_state(model))
-            if until is not None and until(state["history"][-1]):
-                state["stopped"] = "target_reached"
-            elif epoch - state["best_epoch"] >= config.patience:
-                state["stopped"] = "early_stopping"
-            elif epoch >= config.max_epochs:
-                state["stopped"] = "max_epochs"
+            state["stopped"] = _stop_reason(state, config, until)
             save_checkpoint(
                 ckpt_file,
                 {**info, **state},
@@ -412,7 +433,7 @@ def train(
             )
             bar.update(1)
             bar.set_postfix_str(
-                f"epoch {epoch} train {total / seen:.3e} val {val_loss:.3e} "
+                f"epoch {epoch} train {mean_loss:.3e} val {val_loss:.3e} "
                 f"best {state['best_val_loss']:.3e}@{state['best_epoch']} "
                 f"{seen / seconds:,.0f} samples/s"
             )
@@ -427,35 +448,10 @@ def train(
                 f"fitting the control head {config.control_epochs} epochs on the true poses, "
                 f"to {fitted_labels(config.control_expert)}"
             )
-            started = time.perf_counter()
-            z_control = z_train[:, :2]
-            if config.control_expert != "recorded":
-                wheels = relabel_near_goal(
-                    splits["train"].target.numpy(),
-                    train_data.robot_pose,
-                    train_data.goal_pose,
-                    expert=config.control_expert,
-                    task=datasets[0].config.get("task"),
-                    raw=config.target == "expert_command",  # else the command as applied
-                )
-                z_control = scale.to_z(torch.from_numpy(wheels).to(z_train))
-            refit_control(
-                model,
-                train_data.station,
-                train_data.goal,
-                z_control,
-                epochs=config.control_epochs,
-                seed=config.seed,
-                loss_fn=loss_fn,
+            task = datasets[0].config.get("task")
+            state["control_fit"] = _refit_control_head(
+                model, config, splits, train_data, z_train, (val_data, z_val), scale, loss_fn, task
             )
-            val_loss, scores = _validate(model, val_data, z_val, scale, loss_fn, config)
-            state["control_fit"] = {
-                "epochs": config.control_epochs,
-                "expert": config.control_expert,
-                "val_loss": val_loss,
-                **scores,
-                "seconds": time.perf_counter() - started,
-            }
             best = scale.folded(_clone_state(model))
             save_checkpoint(
                 ckpt_file,

@@ -137,7 +137,8 @@ class Preset:
 # samples), the quickstart's on 300 runs 50 s, its baseline 24 s; a Task 1 evaluation of
 # 2000 + 17 starts 103-121 s, of 100 + 17 33-37 s, expert, figures and recordings included.
 # The pose network's and Task 2's rates are of the code before the step was sped up on
-# 2026-12-18 (not remeasured since).
+# 2026-12-18 (a pose training then took 432-457 s: 16 epochs of 126 k samples and its control
+# head's refit; not remeasured since).
 RATES: dict[str, Any] = {
     "expert_runs_per_s": {"replanning": 5.4},  # the others: DEFAULT_EXPERT_RUNS_PER_S
     "training_samples_per_s": {"baseline": 17_000, "maxpool": 6_000, "pose": 4_500},

@@ -131,7 +131,7 @@ def test_unknown_preset_names_the_choices():
 
 @pytest.mark.parametrize(
     "name, measured",
-    # wall minutes on the 2-core AMD EPYC, quiet: whole runs (2026-12-23: the quickstart,
+    # wall minutes on the 2-core AMD EPYC: whole runs (2026-12-23: the quickstart,
     # task1-poly); task2-poly-dagger (2026-12-17, before the training step was sped up) as the
     # sum of its stages run apart (dataset 6 min; per seed round 0 ~10, rounds 1 and 2 24-30
     # each, the final evaluation 13-19)

@@ -131,9 +131,9 @@ class Preset:
         return seconds / 60
 
 
-# Rates on the 2-core AMD EPYC VM, quiet, with the code of 2026-12-18 (the presets'
-# timings.json of 2026-12-23): a 2000-run dataset of the 'smooth' expert takes 30 s, of
-# 'replanning' 367 s (2026-12-17); a max pooling training 280-285 s (12 epochs of 136 k
+# Rates on the 2-core AMD EPYC VM (the neighbours' load varying), with the code of 2026-12-18
+# (the presets' timings.json of 2026-12-23): a 2000-run dataset of the 'smooth' expert takes
+# 30 s, of 'replanning' 367 s (2026-12-17); a max pooling training 280-285 s (12 epochs of 136 k
 # samples), the quickstart's on 300 runs 50 s, its baseline 24 s; a Task 1 evaluation of
 # 2000 + 17 starts 103-121 s, of 100 + 17 33-37 s, expert, figures and recordings included.
 # The pose network's and Task 2's rates are of the code before the step was sped up on

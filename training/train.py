@@ -196,7 +196,7 @@ def _resume(ckpt_file: Path, config: TrainConfig, identity: str, model, optimize
     return state, scale, best
 
 
-def _run_info(config: TrainConfig, dirs: list, datasets: list, splits, scale, init_from, model):
+def _run_info(config: TrainConfig, dirs, datasets, identity, splits, scale, init_from, model):
     """What the run's config.json and checkpoint record of how it was made."""
     return {
         "model": config.model.to_dict(),
@@ -204,7 +204,7 @@ def _run_info(config: TrainConfig, dirs: list, datasets: list, splits, scale, in
         "dataset": {
             "path": str(Path(dirs[0]).resolve()),
             "paths": [str(Path(d).resolve()) for d in dirs],
-            "identity": dataset_identity(datasets),
+            "identity": identity,
             "task": datasets[0].config.get("task"),
             "station": datasets[0].config.get("station"),
             "episode": {
@@ -276,10 +276,11 @@ def _train_epoch(model, optimizer, loss_fn, data, z_target, shuffle, config, epo
     return total / seen, seen
 
 
-def _refit_control_head(model, config, splits, train_data, z_train, val, scale, loss_fn, task):
+def _refit_control_head(
+    model, config, splits, train_data, z_train, val_data, z_val, scale, loss_fn, task
+):
     """Refit a pose network's control head on the true poses (`training.control_fit`), to the
     recorded labels or another expert's; returns the refit's record (its validation scores)."""
-    val_data, z_val = val
     started = time.perf_counter()
     z_control = z_train[:, :2]
     if config.control_expert != "recorded":
@@ -383,7 +384,7 @@ def train(
             model.load_state_dict(scale.unfolded(load_checkpoint(init_from).model))
             log(f"warm start from {init_from}")
         out.mkdir(parents=True, exist_ok=True)
-        info = _run_info(config, dirs, datasets, splits, scale, init_from, model)
+        info = _run_info(config, dirs, datasets, identity, splits, scale, init_from, model)
         config_text = {**info, "format": RUN_FORMAT, "data_dir": [str(d) for d in dirs]}
         (out / "config.json").write_text(json.dumps(config_text, indent=2))
         loss_fn = loss_function(config.loss, scale)
@@ -450,7 +451,7 @@ def train(
             )
             task = datasets[0].config.get("task")
             state["control_fit"] = _refit_control_head(
-                model, config, splits, train_data, z_train, (val_data, z_val), scale, loss_fn, task
+                model, config, splits, train_data, z_train, val_data, z_val, scale, loss_fn, task
             )
             best = scale.folded(_clone_state(model))
             save_checkpoint(

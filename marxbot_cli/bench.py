@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from marxbot_cli.options import HelpFormatter, add_options, build_or_exit
-from marxbot_mj.episode import EXPERTS
-from training.config import TARGETS
-from training.experiments import PAPER_LABELS
+from marxbot_mj.episode.rules import EXPERTS
+from training.fit.config import TARGETS
+from training.stages.presets import PAPER_LABELS
 
 
 @dataclass(frozen=True)
@@ -101,7 +101,7 @@ class TrainBench:
     )
     networks: str = field(
         default="baseline,maxpool+dropout",
-        metadata={"help": "comma-separated networks (training.config.NETWORKS)"},
+        metadata={"help": "comma-separated networks (training.fit.config.NETWORKS)"},
     )
 
     def __post_init__(self) -> None:
@@ -158,12 +158,12 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             envs=config.envs, episodes=config.episodes, threads=config.threads, repeat=config.repeat
         )
     elif args.bench == "train":
-        from training.bench import bench_train
+        from training.studies.bench import bench_train
 
         config = build_or_exit(parser, TrainBench, args)
         result = bench_train(networks=config.networks.split(","), batch_size=config.batch_size)
     else:
-        from training.quality_bench import bench_train_to_quality
+        from training.studies.quality_bench import bench_train_to_quality
 
         config = build_or_exit(parser, QualityBench, args)
         rows = None if config.networks is None else config.networks.split(",")

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from marxbot_cli.options import add_options, build_or_exit
-from marxbot_mj.export.config import ExportConfig
+from marxbot_mj.data.export.config import ExportConfig
 
 
 @dataclass(frozen=True)
@@ -30,7 +30,7 @@ def add(name: str, parser: argparse.ArgumentParser) -> None:
 
 
 def _export(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    from marxbot_mj.export import export
+    from marxbot_mj.data.export import export
 
     command = build_or_exit(parser, ExportCommand, args)
     config = build_or_exit(parser, ExportConfig, args)

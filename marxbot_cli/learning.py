@@ -10,8 +10,9 @@ from pathlib import Path
 
 from marxbot_cli.options import add_options, build_or_exit
 from marxbot_cli.simulation import RAY_HELP, thread_count
-from training.config import DaggerConfig, EvaluateConfig, TrainConfig
-from training.experiments import DEFAULT_DATA, DEFAULT_OUT, PRESETS
+from training.fit.config import TrainConfig
+from training.stages.config import DaggerConfig, EvaluateConfig
+from training.stages.presets import DEFAULT_DATA, DEFAULT_OUT, PRESETS
 
 
 @dataclass(frozen=True)
@@ -113,7 +114,7 @@ def add(name: str, parser: argparse.ArgumentParser) -> None:
 
 
 def _train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    from training.train import train
+    from training.fit.train import train
 
     config = build_or_exit(parser, TrainConfig, args)
     command = build_or_exit(parser, TrainCommand, args)
@@ -125,7 +126,7 @@ def _train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
 
 def _dagger(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    from training.dagger import run_dagger
+    from training.stages.dagger import run_dagger
 
     config = build_or_exit(parser, DaggerConfig, args)
     command = build_or_exit(parser, DaggerCommand, args)
@@ -145,10 +146,10 @@ def _dagger(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 def _release(command: ReleaseCommand) -> int:
     """Release a run with a model card whose commands rebuild it from scratch."""
     from marxbot_cli.options import flags_of
-    from marxbot_mj.episode import EpisodeConfig
-    from marxbot_mj.runs import GenerateConfig
-    from training.checkpoint import load_checkpoint
-    from training.release import release
+    from marxbot_mj.episode.rules import EpisodeConfig
+    from marxbot_mj.episode.runs import GenerateConfig
+    from training.net.checkpoint import load_checkpoint
+    from training.stages.release import release
 
     info = load_checkpoint(command.train).info
     metrics = json.loads((command.eval / "metrics.json").read_text())
@@ -200,7 +201,7 @@ def _release(command: ReleaseCommand) -> int:
 
 
 def _evaluate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    from training.evaluate import evaluate, format_metrics
+    from training.stages.evaluate import evaluate, format_metrics
 
     config = build_or_exit(parser, EvaluateConfig, args)
     command = build_or_exit(parser, EvaluateCommand, args)
@@ -233,7 +234,7 @@ def _describe(preset, training) -> str:
 
 
 def _experiment(command: ExperimentCommand) -> int:
-    from training.experiment import run_experiment
+    from training.stages.experiment import run_experiment
 
     if command.list or not command.name:
         for preset in PRESETS.values():
@@ -261,7 +262,7 @@ def _experiment(command: ExperimentCommand) -> int:
     out = command.out or DEFAULT_OUT / preset.name
     line = " ".join(["marxbot-mj", *sys.argv[1:]])
     if command.ray:
-        from training.ray_experiment import run_experiment_on_ray
+        from training.stages.ray_experiment import run_experiment_on_ray
 
         report = run_experiment_on_ray(
             preset, out, address=command.ray, data_root=command.data, threads=command.threads,
@@ -271,7 +272,7 @@ def _experiment(command: ExperimentCommand) -> int:
         report = run_experiment(
             preset, out, data_root=command.data, threads=thread_count(command.threads), command=line
         )
-    from training.evaluate import headline
+    from training.stages.evaluate import headline
 
     print("closed loop (the network from the scan alone):")
     for training in preset.trainings:
@@ -280,7 +281,7 @@ def _experiment(command: ExperimentCommand) -> int:
             print("  " + headline(json.loads(metrics_file.read_text()), training.name))
     print(f"report: {report}")
     if command.publish:
-        from training.report import publish
+        from training.stages.report import publish
 
         copied = publish(out, command.publish)
         print(f"published {len(copied)} files to {command.publish}/")

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from marxbot_cli.options import add_options, build_or_exit
-from marxbot_mj.runs import GenerateConfig
+from marxbot_mj.episode.runs import GenerateConfig
 
 
 def thread_count(threads: int) -> int:
@@ -91,12 +91,12 @@ def add(name: str, parser: argparse.ArgumentParser) -> None:
 
 
 def _generate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    from marxbot_mj.generate import generate
+    from marxbot_mj.runner.generate import generate
 
     config = build_or_exit(parser, GenerateConfig, args)
     command = build_or_exit(parser, GenerateCommand, args)
     if command.ray:
-        from marxbot_mj.scale import generate_on_ray
+        from marxbot_mj.runner.scale import generate_on_ray
 
         summary = generate_on_ray(
             config,
@@ -182,7 +182,7 @@ class CheckCommand:
 def _check(command: CheckCommand) -> int:
     import json
 
-    from marxbot_mj.dataset import check_dataset
+    from marxbot_mj.data.dataset import check_dataset
 
     report = check_dataset(command.dataset)
     print(json.dumps(report.to_dict(), indent=2) if command.json else report.format())

@@ -31,7 +31,7 @@ _headless_renderer()
 
 
 def __getattr__(name: str) -> Any:
-    # Lazy, so `import marxbot_mj.expert` does not compile a MuJoCo model.
+    # Lazy, so `import marxbot_mj.expert.law` does not compile a MuJoCo model.
     if name in ("load", "TASKS"):
-        return getattr(import_module("marxbot_mj.tasks"), name)
+        return getattr(import_module("marxbot_mj.episode.environment"), name)
     raise AttributeError(name)

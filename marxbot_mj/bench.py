@@ -16,7 +16,7 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from marxbot_mj import constants as C
+from marxbot_mj.world import constants as C
 
 
 def cpu_name() -> str:
@@ -55,8 +55,8 @@ def _rate(fn, min_seconds: float = 1.0) -> float:
 def bench_physics(seconds: float = 2.0) -> dict[str, Any]:
     """Bare mj_step of the scene, scans per second, dm_env control steps per second (1 thread)."""
     import marxbot_mj
-    from marxbot_mj.model import build_model
-    from marxbot_mj.physics import Physics
+    from marxbot_mj.world.physics import Physics
+    from marxbot_mj.world.scene import build_model
 
     result: dict[str, Any] = {"machine": machine()}
     for label, rangefinders in (
@@ -98,9 +98,9 @@ def _bare_replay_control_steps_per_s(dataset_dir: str, threads: int) -> float:
     restarted from its initial pose and driven by its recorded wheel commands, all runs at once
     in one batch on all `threads` (the batch never drains before the end); no scans, expert,
     policy or writes."""
-    from marxbot_mj.dataset import Dataset
-    from marxbot_mj.model import build_model, build_static_model
-    from marxbot_mj.mujoco_backend import MujocoBatchBackend
+    from marxbot_mj.data.dataset import Dataset
+    from marxbot_mj.runner.mujoco_backend import MujocoBatchBackend
+    from marxbot_mj.world.scene import build_model, build_static_model
 
     ds = Dataset.open(dataset_dir)
     station = ds.config["station"]
@@ -131,8 +131,8 @@ def bench_generate(
     `mj_step`; the ratio is taken per round, so both sides of one ratio see the same machine,
     and the median round is reported (this machine's speed drifts by 15 % within a minute).
     """
-    from marxbot_mj.episode import EpisodeConfig
-    from marxbot_mj.generate import GenerateConfig, generate
+    from marxbot_mj.episode.rules import EpisodeConfig
+    from marxbot_mj.runner.generate import GenerateConfig, generate
 
     if repeat < 1:
         raise ValueError(f"repeat must be a positive integer, got {repeat}")
@@ -189,10 +189,10 @@ def bench_vector(
     counts once per robot simulated: the vector env's autoreset steps simulate nothing for the
     env that restarts, so they are left out (`vector_env_steps_per_s` counts them too).
     """
-    from marxbot_mj.episode import EpisodeConfig
+    from marxbot_mj.episode.rules import EpisodeConfig
+    from marxbot_mj.episode.runs import draw_runs
     from marxbot_mj.gym.vector import DockingVectorEnv
-    from marxbot_mj.runner import BatchRunner
-    from marxbot_mj.runs import draw_runs
+    from marxbot_mj.runner.batch import BatchRunner
 
     for name, value in (("envs", envs), ("episodes", episodes), ("repeat", repeat)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from marxbot_mj.physics import Physics
+from marxbot_mj.world.physics import Physics
 
 
 @pytest.fixture(scope="session")

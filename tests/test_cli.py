@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from marxbot_cli.main import main
-from marxbot_mj.dataset import Dataset
+from marxbot_mj.data.dataset import Dataset
 
 
 def _fails_to_parse(argv, capsys) -> str:
@@ -203,7 +203,7 @@ def test_an_out_that_is_a_file_is_one_clear_line(tmp_path, capsys):
 def test_os_failures_end_in_one_line_naming_path_and_cause(
     tmp_path, capsys, monkeypatch, error, words
 ):
-    import marxbot_mj.generate as gen
+    import marxbot_mj.runner.generate as gen
 
     def fail(*args, **kwargs):
         raise error
@@ -218,8 +218,8 @@ def test_os_failures_end_in_one_line_naming_path_and_cause(
 def test_a_full_disk_mid_run_keeps_what_was_committed(tmp_path, capsys, monkeypatch):
     import errno
 
-    import marxbot_mj.generate as gen
-    from marxbot_mj.dataset import DatasetWriter
+    import marxbot_mj.runner.generate as gen
+    from marxbot_mj.data.writer import DatasetWriter
 
     monkeypatch.setattr(gen, "MIN_BLOCK_RUNS", 2)
     append, calls = DatasetWriter.append, []

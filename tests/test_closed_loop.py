@@ -5,11 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from marxbot_mj import constants as C
-from marxbot_mj.closed_loop import closed_loop_metrics
-from marxbot_mj.dataset import RUN_KEYS, STEP_KEYS, Dataset, DatasetWriter
-from marxbot_mj.scores import command_scores, r2_score, scores_by_band, squared_correlation
-from marxbot_mj.station import BOXES
+from marxbot_mj.data.dataset import RUN_KEYS, STEP_KEYS, Dataset
+from marxbot_mj.data.writer import DatasetWriter
+from marxbot_mj.metrics.closed_loop import closed_loop_metrics
+from marxbot_mj.metrics.scores import command_scores, r2_score, scores_by_band, squared_correlation
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.stations import BOXES
 
 GOAL = np.array(C.FIXED_GOAL)
 

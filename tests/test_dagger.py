@@ -8,13 +8,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from marxbot_mj.dataset import Dataset
-from marxbot_mj.episode import EpisodeConfig
-from marxbot_mj.generate import generate
-from marxbot_mj.mixture import MixturePolicy
-from marxbot_mj.runs import GenerateConfig
-from training.config import DaggerConfig, ModelConfig, TrainConfig
-from training.dagger import _labels_need_memory, run_dagger
+from marxbot_mj.data.dataset import Dataset
+from marxbot_mj.episode.rules import EpisodeConfig
+from marxbot_mj.episode.runs import GenerateConfig
+from marxbot_mj.runner.generate import generate
+from marxbot_mj.runner.mixture import MixturePolicy
+from training.fit.config import TrainConfig
+from training.net.config import ModelConfig
+from training.stages.config import DaggerConfig
+from training.stages.dagger import _labels_need_memory, run_dagger
 
 
 class Constant:
@@ -87,7 +89,7 @@ def test_dagger_rounds_aggregate_label_and_resume(tmp_path, monkeypatch):
     assert (out / "figures" / "rounds.png").stat().st_size > 10_000
     assert json.loads((out / "dagger.json").read_text())["rounds"] == rounds
 
-    import training.dagger as dagger
+    import training.stages.dagger as dagger
 
     def no_simulation(*args, **kwargs):
         raise AssertionError("a finished round was simulated again")
@@ -123,8 +125,8 @@ def test_dagger_rounds_aggregate_label_and_resume(tmp_path, monkeypatch):
 
 
 def test_dagger_presets_relabel_with_an_expert_whose_command_depends_on_the_state_alone():
-    from marxbot_mj.episode import MEMORY_EXPERTS
-    from training.experiments import PRESETS
+    from marxbot_mj.episode.rules import MEMORY_EXPERTS
+    from training.stages.presets import PRESETS
 
     for name in ("dagger-poly", "dagger-mono"):
         trainings = PRESETS[name].trainings
@@ -136,10 +138,10 @@ def test_dagger_presets_relabel_with_an_expert_whose_command_depends_on_the_stat
 def test_task2_dagger_drives_near_the_goal_on_a_memoryless_expert_s_commands():
     """The replanning expert's memory (its back-off from a stall) acts only within its near-goal
     law; the pose network's control head is refitted there to the memoryless 'aligning'."""
-    from marxbot_mj.docking import NearGoalConfig
-    from marxbot_mj.episode import MEMORY_EXPERTS
-    from training.control_fit import RELABEL_RADIUS
-    from training.experiments import PRESETS
+    from marxbot_mj.episode.rules import MEMORY_EXPERTS
+    from marxbot_mj.expert.near_goal import NearGoalConfig
+    from training.fit.control_fit import RELABEL_RADIUS
+    from training.stages.presets import PRESETS
 
     preset = PRESETS["task2-poly-dagger"]
     for t in preset.trainings:
@@ -153,7 +155,7 @@ def test_task2_dagger_drives_near_the_goal_on_a_memoryless_expert_s_commands():
 
 
 def test_the_task2_dagger_preset_starts_from_the_task2_preset_s_networks():
-    from training.experiments import PRESETS
+    from training.stages.presets import PRESETS
 
     plain, dagger = PRESETS["task2-poly"], PRESETS["task2-poly-dagger"]
     for a, b in zip(plain.trainings, dagger.trainings, strict=True):
@@ -174,7 +176,7 @@ def test_round_zero_can_be_a_dataset_made_before_and_must_hold_its_runs(tmp_path
     assert not (tmp_path / "dagger" / "round_0" / "data").exists()
     with pytest.raises(ValueError, match=r"is not 6 runs of seed 0 .*its runs differ"):
         run_dagger(replace(config, data_runs=6), tmp_path / "other", round_zero=made)
-    import marxbot_mj.dataset as dataset_module
+    import marxbot_mj.data.dataset as dataset_module
 
     attrs = dataset_module.Dataset.attrs
     with pytest.MonkeyPatch.context() as patch:  # made with other expert gains

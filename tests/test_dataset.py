@@ -15,18 +15,19 @@ import numpy as np
 import pytest
 import zarr
 
-import marxbot_mj.dataset as dataset_module
-import marxbot_mj.dataset_commit as commit_module
-from marxbot_mj.dataset import (
+import marxbot_mj.data.commit as commit_module
+import marxbot_mj.data.dataset as dataset_module
+import marxbot_mj.data.writer as writer_module
+from marxbot_mj.data.dataset import (
     OWN_FILES,
     RUN_KEYS,
     STEP_KEYS,
     Dataset,
     DatasetDamaged,
     DatasetError,
-    DatasetWriter,
     check_dataset,
 )
+from marxbot_mj.data.writer import DatasetWriter
 
 ATTRS = {"config": {"task": "fixed_goal", "station": "mono", "runs": 240, "seed": 7}}
 RUNS = 240  # about 11 000 steps: two scan chunks (8192 steps each), one of the others
@@ -486,7 +487,7 @@ def test_an_interrupted_overwrite_can_be_overwritten_again(copy, monkeypatch):
             raise OSError("killed while deleting")
         return original(path, *args, **kwargs)
 
-    monkeypatch.setattr(dataset_module.shutil, "rmtree", rmtree)
+    monkeypatch.setattr(writer_module.shutil, "rmtree", rmtree)
     with pytest.raises(OSError, match="killed"):
         DatasetWriter(copy, ATTRS, overwrite=True)
     monkeypatch.undo()
@@ -524,8 +525,8 @@ def test_a_folder_holding_only_our_files_receives_a_dataset(tmp_path):
 
 
 def test_our_file_list_names_what_our_commands_write():
-    from marxbot_mj.dataset_commit import LOCK_NAME
-    from marxbot_mj.pending import FOLDER
+    from marxbot_mj.data.commit import LOCK_NAME
+    from marxbot_mj.data.pending import FOLDER
     from marxbot_mj.plots import FIGURES_DIR
     from marxbot_mj.recording import RECORDINGS_DIR
 

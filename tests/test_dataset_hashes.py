@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from numpy._core._multiarray_umath import __cpu_features__
 
-from marxbot_mj.dataset import RUN_KEYS, STEP_KEYS, Dataset
-from marxbot_mj.episode import EpisodeConfig as Episode
-from marxbot_mj.generate import generate
-from marxbot_mj.runs import GenerateConfig
+from marxbot_mj.data.dataset import RUN_KEYS, STEP_KEYS, Dataset
+from marxbot_mj.episode.rules import EpisodeConfig as Episode
+from marxbot_mj.episode.runs import GenerateConfig
+from marxbot_mj.runner.generate import generate
 
 RECORD = json.loads((Path(__file__).parent / "data" / "dataset_hashes.json").read_text())
 OLD = "clearance"  # the default expert when the hashes were recorded

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import marxbot_mj
-from marxbot_mj import episode as E
-from marxbot_mj.generate import GenerateConfig, make_runner
-from marxbot_mj.geometry import goal_reached, pose_errors
-from marxbot_mj.runner import BatchRunner
-from marxbot_mj.runs import draw_runs
+from marxbot_mj.episode import rules as E
+from marxbot_mj.episode.runs import draw_runs
+from marxbot_mj.runner.batch import BatchRunner
+from marxbot_mj.runner.generate import GenerateConfig, make_runner
+from marxbot_mj.world.geometry import goal_reached, pose_errors
 
 RUNS = 3
 

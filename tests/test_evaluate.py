@@ -6,16 +6,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from marxbot_mj.dataset import Dataset
-from marxbot_mj.episode import EpisodeConfig
-from marxbot_mj.generate import GenerateConfig, generate
-from marxbot_mj.runs import draw_runs
-from training.config import EvaluateConfig, ModelConfig, TrainConfig
-from training.evaluate import evaluate, network_digest
-from training.experiment import dataset_dir, run_experiment
-from training.experiments import PRESETS, get_preset
-from training.report import publish
-from training.train import train
+from marxbot_mj.data.dataset import Dataset
+from marxbot_mj.episode.rules import EpisodeConfig
+from marxbot_mj.episode.runs import draw_runs
+from marxbot_mj.runner.generate import GenerateConfig, generate
+from training.fit.config import TrainConfig
+from training.fit.train import train
+from training.net.config import ModelConfig
+from training.stages.config import EvaluateConfig
+from training.stages.evaluate import evaluate, network_digest
+from training.stages.experiment import dataset_dir, run_experiment
+from training.stages.presets import PRESETS, get_preset
+from training.stages.report import publish
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +86,7 @@ def test_evaluating_a_damaged_checkpoint_is_a_clear_error(tmp_path):
 
 
 def test_a_goal_blind_network_is_refused_on_ring_goals_as_in_training(tiny_model, tmp_path):
-    from training.checkpoint import load_checkpoint, save_checkpoint
+    from training.net.checkpoint import load_checkpoint, save_checkpoint
 
     stored = load_checkpoint(tiny_model)
     info = {**stored.info, "dataset": {**stored.info["dataset"], "task": "ring_goal"}}
@@ -108,8 +110,8 @@ def test_dataset_cache_is_keyed_by_config(tmp_path):
 
 
 def test_a_training_whose_network_task_or_settings_do_not_fit_is_refused():
-    from training.config import ModelConfig
-    from training.experiments import Training
+    from training.net.config import ModelConfig
+    from training.stages.presets import Training
 
     with pytest.raises(ValueError, match="exactly for ring goals"):
         Training("task1", ModelConfig("maxpool", goal_conditioned=True))
@@ -188,7 +190,7 @@ def test_a_released_controller_is_small_loads_and_rebuilds_from_its_card(
     tiny_model, evaluated, tmp_path, capsys
 ):
     from marxbot_cli.main import main
-    from training.checkpoint import load_checkpoint
+    from training.net.checkpoint import load_checkpoint
 
     out, metrics = evaluated
     folder = tmp_path / "models" / "tiny"

@@ -1,4 +1,5 @@
-"""Tests of the omniscient expert (marxbot_mj.expert) on the exact unicycle (marxbot_mj.unicycle).
+"""Tests of the omniscient expert (marxbot_mj.expert.law) on the exact unicycle
+(marxbot_mj.expert.unicycle).
 
 No MuJoCo. The whole file runs in a few seconds.
 """
@@ -13,9 +14,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from marxbot_mj import constants as C
-from marxbot_mj import expert as expert_mod
-from marxbot_mj.expert import (
+from marxbot_mj.expert import law as expert_mod
+from marxbot_mj.expert.law import (
     Expert,
     ExpertConfig,
     in_strip,
@@ -23,15 +23,16 @@ from marxbot_mj.expert import (
     unicycle_command,
     wheel_speeds,
 )
-from marxbot_mj.geometry import wrap_angle
-from marxbot_mj.station import BOXES, station_distance
-from marxbot_mj.unicycle import (
+from marxbot_mj.expert.unicycle import (
     TASK1_GOAL,
     arc_step,
     goal_reached,
     sample_task1_initial_poses,
     simulate,
 )
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.geometry import wrap_angle
+from marxbot_mj.world.stations import BOXES, station_distance
 
 CFG = ExpertConfig()
 HYP = settings(max_examples=150, deadline=None)

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from marxbot_mj.dataset import Dataset
-from marxbot_mj.episode import EpisodeConfig
-from marxbot_mj.expert import Expert
-from marxbot_mj.generate import GenerateConfig, generate
-from marxbot_mj.runner import BatchRunner
+from marxbot_mj.data.dataset import Dataset
+from marxbot_mj.episode.rules import EpisodeConfig
+from marxbot_mj.expert.law import Expert
+from marxbot_mj.runner.batch import BatchRunner
+from marxbot_mj.runner.generate import GenerateConfig, generate
 
 
 def _pinned(out) -> int:
@@ -43,7 +43,7 @@ def test_smooth_expert_reaches_99_percent_of_2000_ring_goals(seed, tmp_path):
 def test_smooth_expert_converges_from_off_path_starts_in_physics():
     """A few starts the expert never visits itself: beside, past and turned round at the goal,
     deep in the cavity facing in, and stalled 3 mm beside the goal."""
-    from marxbot_mj.constants import FIXED_GOAL
+    from marxbot_mj.world.constants import FIXED_GOAL
 
     g = FIXED_GOAL
     starts = np.array(
@@ -63,7 +63,7 @@ def test_smooth_expert_converges_from_off_path_starts_in_physics():
 
 def test_the_experts_go_round_the_station_where_the_paper_law_drives_into_it():
     """Starts behind the back wall: the paper's law drives into it, ours go round."""
-    from marxbot_mj.constants import FIXED_GOAL
+    from marxbot_mj.world.constants import FIXED_GOAL
 
     starts = np.array([[-0.45, 0.05, 0.0], [-0.5, -0.1, 0.3], [-0.35, 0.12, -0.2]])
     goals = np.tile(FIXED_GOAL, (3, 1))
@@ -78,7 +78,7 @@ def test_the_experts_go_round_the_station_where_the_paper_law_drives_into_it():
 def test_our_experts_drive_out_of_the_cavity_first():
     """The paper's demo start in the station's cavity facing out (1 cm clear of the back wall):
     turning between the arms pins the robot; driving out first reaches the goal."""
-    from marxbot_mj.constants import FIXED_GOAL
+    from marxbot_mj.world.constants import FIXED_GOAL
 
     for name in ("clearance", "smooth"):
         runner = BatchRunner(EpisodeConfig(expert=name), 1)
@@ -88,6 +88,6 @@ def test_our_experts_drive_out_of_the_cavity_first():
 
 
 def test_an_expert_is_built_from_its_config():
-    from marxbot_mj.episode import expert_config
+    from marxbot_mj.episode.rules import expert_config
 
     assert type(Expert(expert_config("smooth", "fixed_goal"))).__name__ != "Expert"

@@ -15,12 +15,12 @@ import pytest
 import zarr
 
 from marxbot_cli.main import main
-from marxbot_mj.dataset import SPLITS, Dataset
-from marxbot_mj.episode import EpisodeConfig, goal_observation, reward
-from marxbot_mj.export import ExportConfig, ExportError, export
-from marxbot_mj.generate import generate
-from marxbot_mj.geometry import pose_errors
-from marxbot_mj.runs import GenerateConfig
+from marxbot_mj.data.dataset import SPLITS, Dataset
+from marxbot_mj.data.export import ExportConfig, ExportError, export
+from marxbot_mj.episode.rules import EpisodeConfig, goal_observation, reward
+from marxbot_mj.episode.runs import GenerateConfig
+from marxbot_mj.runner.generate import generate
+from marxbot_mj.world.geometry import pose_errors
 
 DATA_COLUMNS = (
     "observation.scan_distance",
@@ -301,7 +301,7 @@ def test_bad_input_is_refused_with_the_fix(source, tmp_path, capsys):
 
 
 def test_a_failed_export_leaves_the_previous_one(source, tmp_path, monkeypatch):
-    from marxbot_mj.export import lerobot
+    from marxbot_mj.data.export import lerobot
 
     out = tmp_path / "lerobot"
     export(source, out, ExportConfig(format="lerobot"))

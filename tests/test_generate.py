@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import zarr
 
-from marxbot_mj import constants as C
-from marxbot_mj.dataset import RUN_KEYS, STEP_KEYS, Dataset, DatasetError
-from marxbot_mj.episode import EpisodeConfig, expert_config
-from marxbot_mj.generate import GenerateConfig, generate
-from marxbot_mj.geometry import wrap_angle
-from marxbot_mj.runs import DEMO_POSES, NEAR_GOAL_HEADING, NEAR_GOAL_RADIUS, draw_runs
-from marxbot_mj.station import station_distance
+from marxbot_mj.data.dataset import RUN_KEYS, STEP_KEYS, Dataset, DatasetError
+from marxbot_mj.episode.rules import EpisodeConfig, expert_config
+from marxbot_mj.episode.runs import DEMO_POSES, NEAR_GOAL_HEADING, NEAR_GOAL_RADIUS, draw_runs
+from marxbot_mj.runner.generate import GenerateConfig, generate
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.geometry import wrap_angle
+from marxbot_mj.world.stations import station_distance
 
 RUNS = 24
 
@@ -102,7 +102,7 @@ def test_interrupted_generation_keeps_complete_runs_and_resumes(
 ):
     out, _ = small
     partial = tmp_path / "partial"
-    import marxbot_mj.generate as gen
+    import marxbot_mj.runner.generate as gen
 
     monkeypatch.setattr(gen, "MIN_BLOCK_RUNS", 5)
     original = gen.BatchRunner.run
@@ -141,7 +141,7 @@ def test_a_crash_inside_a_block_commit_keeps_the_committed_runs_and_resumes(
     """zarr's append writes an array's new shape before its chunks: a crash between the two
     leaves episode ends that read 0. The commit record still says what was committed."""
     out = tmp_path / "torn"
-    import marxbot_mj.generate as gen
+    import marxbot_mj.runner.generate as gen
 
     monkeypatch.setattr(gen, "MIN_BLOCK_RUNS", 5)
     original = zarr.Array.append
@@ -308,7 +308,7 @@ def test_a_run_count_the_machine_cannot_hold_is_refused_up_front(tmp_path, runs,
 def test_a_dataset_larger_than_the_free_disk_is_refused_up_front(tmp_path, monkeypatch):
     import shutil
 
-    import marxbot_mj.generate as gen
+    import marxbot_mj.runner.generate as gen
 
     monkeypatch.setattr(shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(1, 1, 10**6))
     with pytest.raises(ValueError, match="GiB free: free some space or ask for fewer runs"):
@@ -322,7 +322,7 @@ def test_runs_finished_behind_an_unfinished_one_are_kept_across_an_interrupt(
     """Run 0 is slow: 12 later runs finish first, and Ctrl-C comes. Nothing can be committed
     in run order, so the 12 are saved and the next run takes them back, simulating the rest."""
     out, _ = small
-    import marxbot_mj.generate as gen
+    import marxbot_mj.runner.generate as gen
 
     original = gen.BatchRunner.run
 

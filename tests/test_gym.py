@@ -17,10 +17,10 @@ from gymnasium.utils.env_checker import check_env
 
 import marxbot_mj
 import marxbot_mj.gym
-from marxbot_mj import constants as C
-from marxbot_mj.geometry import pose_errors
+from marxbot_mj.episode.runs import draw_run
 from marxbot_mj.gym import INFO_KEYS, DockingEnv
-from marxbot_mj.runs import draw_run
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.geometry import pose_errors
 
 FIXED, RING = "marxbot_mj/FixedGoal-v0", "marxbot_mj/RingGoal-v0"
 POLICY_KEYS = {"scan_distance", "scan_colour", "goal"}

@@ -11,10 +11,10 @@ import pytest
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from marxbot_mj import episode as E
+from marxbot_mj.episode import rules as E
+from marxbot_mj.episode.runs import draw_run, draw_runs
 from marxbot_mj.gym import INFO_KEYS, DockingVectorEnv
-from marxbot_mj.runner import BatchRunner
-from marxbot_mj.runs import draw_run, draw_runs
+from marxbot_mj.runner.batch import BatchRunner
 
 FIXED, RING = "marxbot_mj/FixedGoal-v0", "marxbot_mj/RingGoal-v0"
 

@@ -1,4 +1,4 @@
-"""Tests of the MJCF model (mjcf/*.xml, marxbot_mj.model, marxbot_mj.constants).
+"""Tests of the MJCF model (mjcf/*.xml, marxbot_mj.world.scene, marxbot_mj.world.constants).
 
 Every MJCF name Python uses exists, the generated scanner block is current, the scanner sites
 follow the index convention, the dimensions and colours are those of docs/PAPER.md,
@@ -19,10 +19,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from marxbot_mj import constants as C
-from marxbot_mj import model as model_mod
-from marxbot_mj import scanner
-from marxbot_mj import station as station_geometry
+from marxbot_mj.world import constants as C
+from marxbot_mj.world import scanner
+from marxbot_mj.world import scene as model_mod
+from marxbot_mj.world import stations as station_geometry
 from mjcf import generate_scanner
 
 OBJ = mujoco.mjtObj
@@ -316,7 +316,7 @@ _INSTALLED_SCRIPT = """
 import sys
 from pathlib import Path
 site = Path(sys.argv[1]).resolve()
-import marxbot_mj, marxbot_mj.model as m
+import marxbot_mj, marxbot_mj.world.scene as m
 assert Path(marxbot_mj.__file__).resolve().is_relative_to(site), marxbot_mj.__file__
 assert m.mjcf_dir().resolve().is_relative_to(site), m.mjcf_dir()
 for station in ("mono", "poly"):
@@ -328,7 +328,7 @@ def test_compiles_from_an_installed_copy(tmp_path, models):
     """Lay the packages out as a wheel install would (pyproject's package-data: *.py in
     every package, *.xml and README.md in mjcf, installed as marxbot_mj/mjcf) away from the
     source tree, and load from it."""
-    source = Path(model_mod.__file__).resolve().parent.parent
+    source = Path(model_mod.__file__).resolve().parents[2]
     site = tmp_path / "site-packages"
     shutil.copytree(
         source / "marxbot_mj",

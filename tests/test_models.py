@@ -8,9 +8,10 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from training import cpu_conv, models
-from training.config import NETWORKS, ModelConfig
-from training.models import build_model, parameter_count, training_flops
+from training.net import cpu_conv
+from training.net import scan_net as models
+from training.net.config import NETWORKS, ModelConfig
+from training.net.scan_net import build_model, parameter_count, training_flops
 
 # The presets and the goal joining every fully connected layer.
 CONFIGS = {**NETWORKS, "task2@every": ModelConfig("maxpool", 0.5, True, goal_join="every")}
@@ -22,7 +23,7 @@ def _scan(batch: int, seed: int = 0) -> torch.Tensor:
     x = torch.rand(batch, 180, 4, generator=g)
     x[:, 100:150] = x[:, 100:101]
     x[:, :20] = 0.5
-    return x.transpose(1, 2)  # a channels-last view, as training.data hands out
+    return x.transpose(1, 2)  # a channels-last view, as training.fit.data hands out
 
 
 @pytest.mark.parametrize(
@@ -259,9 +260,9 @@ def test_a_turned_scan_is_the_turned_robots_and_its_station_pose_turns_back(turn
     # Training's turned scans (--turn-scans) are real scans: the robot turned `turn` rays
     # counter-clockwise sees the station exactly so, and turn_back undoes the turn in the
     # station's pose.
-    from marxbot_mj.model import build_static_model
-    from marxbot_mj.scanner import Scanner
-    from training.data import station_in_robot_frame
+    from marxbot_mj.world.scanner import Scanner
+    from marxbot_mj.world.scene import build_static_model
+    from training.fit.data import station_in_robot_frame
 
     scanner, step = Scanner(build_static_model("poly")), 2 * math.pi / models.SCAN_SIZE
     poses = np.array([[0.7, 0.3, 2.0], [-0.4, -0.9, -1.0]])

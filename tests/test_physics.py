@@ -1,4 +1,4 @@
-"""Tests of the marXbot Physics (marxbot_mj.physics): motion fidelity, contact with the
+"""Tests of the marXbot Physics (marxbot_mj.world.physics): motion fidelity, contact with the
 station, pose helpers and the pose validation.
 
 Commands are rim speeds in m/s. Targets from the issue: 0.2 m/s on both wheels moves the robot
@@ -14,10 +14,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from marxbot_mj import constants as C
-from marxbot_mj.geometry import wrap_angle, yaw_from_quat
-from marxbot_mj.physics import Physics
-from marxbot_mj.station import station_distance
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.geometry import wrap_angle, yaw_from_quat
+from marxbot_mj.world.physics import Physics
+from marxbot_mj.world.stations import station_distance
 
 # Facing the station's parts, 0.085 m (the robot radius) from each face (docs/PAPER.md boxes).
 ROBOT_RADIUS = 0.085

@@ -11,11 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from marxbot_mj import constants as C
-from marxbot_mj.dataset import RUN_KEYS, STEP_KEYS, DatasetWriter
-from marxbot_mj.episode import EpisodeConfig, expert_config
-from marxbot_mj.expert import Expert
-from marxbot_mj.generate import GenerateConfig, generate
+from marxbot_mj.data.dataset import RUN_KEYS, STEP_KEYS
+from marxbot_mj.data.writer import DatasetWriter
+from marxbot_mj.episode.rules import EpisodeConfig, expert_config
+from marxbot_mj.expert.law import Expert
 from marxbot_mj.plots import (
     QUANTILES,
     error_bands,
@@ -23,7 +22,9 @@ from marxbot_mj.plots import (
     plot_comparison,
     plot_dataset,
 )
-from marxbot_mj.station import BOXES, station_parts
+from marxbot_mj.runner.generate import GenerateConfig, generate
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.stations import BOXES, station_parts
 
 DATASET_FIGURES = {
     "initial_final_positions.png",
@@ -236,7 +237,7 @@ def test_plots_import_neither_torch_nor_mujoco_nor_pyplot():
 
 
 def test_synthetic_dataset_helper_is_what_the_tests_assume(tmp_path):
-    from marxbot_mj.dataset import Dataset
+    from marxbot_mj.data.dataset import Dataset
 
     ds = Dataset.open(write_synthetic(tmp_path / "ds", lengths=[5, 9], reached=[True, False]))
     np.testing.assert_array_equal(np.diff(ds.episode_ends, prepend=0), [5, 9])
@@ -250,7 +251,7 @@ def _goal_stars(ax) -> list:
 
 
 def test_trajectories_mark_each_runs_own_goal_in_task_2(tmp_path, uniform_dir):
-    from marxbot_mj.dataset import Dataset
+    from marxbot_mj.data.dataset import Dataset
     from marxbot_mj.plots.draw import new_figure, run_colour
     from marxbot_mj.plots.panels import plot_trajectories
 

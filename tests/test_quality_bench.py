@@ -3,8 +3,8 @@
 
 import pytest
 
-from marxbot_mj.dataset import Dataset
-from training.quality_bench import ROWS, bench_train_to_quality
+from marxbot_mj.data.dataset import Dataset
+from training.studies.quality_bench import ROWS, bench_train_to_quality
 
 
 def test_the_rows_are_the_papers_four():

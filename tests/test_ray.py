@@ -12,11 +12,12 @@ import numpy as np
 import pytest
 
 from marxbot_cli.main import main
-from marxbot_mj.dataset import Dataset, DatasetWriter
-from marxbot_mj.episode import EpisodeConfig
-from marxbot_mj.generate import dataset_attrs, generate, simulate_range
-from marxbot_mj.runs import GenerateConfig
-from marxbot_mj.scale import ScaleError, _checked, generate_on_ray, import_ray, parse_address
+from marxbot_mj.data.dataset import Dataset
+from marxbot_mj.data.writer import DatasetWriter
+from marxbot_mj.episode.rules import EpisodeConfig
+from marxbot_mj.episode.runs import GenerateConfig
+from marxbot_mj.runner.generate import dataset_attrs, generate, simulate_range
+from marxbot_mj.runner.scale import ScaleError, _checked, generate_on_ray, import_ray, parse_address
 
 CONFIG = GenerateConfig(
     EpisodeConfig(task="ring_goal", station="poly", wheel_noise=0.02, scan_noise=0.01),
@@ -155,9 +156,9 @@ def test_addresses():
 def test_experiment_on_ray_reports_what_the_sequential_run_does(ray_cluster, tmp_path):
     import torch
 
-    from training.experiment import run_experiment
-    from training.experiments import PRESETS
-    from training.ray_experiment import run_experiment_on_ray
+    from training.stages.experiment import run_experiment
+    from training.stages.presets import PRESETS
+    from training.stages.ray_experiment import run_experiment_on_ray
 
     preset = replace(
         PRESETS["quickstart"], data_runs=10, eval_runs=3, max_epochs=2, patience=2, demos=False

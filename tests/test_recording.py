@@ -13,10 +13,8 @@ import numpy as np
 import pytest
 import rerun.chunk as rrc
 
-from marxbot_mj import constants as C
-from marxbot_mj.dataset import Dataset
-from marxbot_mj.episode import EpisodeConfig
-from marxbot_mj.generate import GenerateConfig, generate
+from marxbot_mj.data.dataset import Dataset
+from marxbot_mj.episode.rules import EpisodeConfig
 from marxbot_mj.recording import (
     entity_name,
     record_dataset,
@@ -24,7 +22,9 @@ from marxbot_mj.recording import (
     representative_runs,
     scan_points,
 )
-from marxbot_mj.station import station_parts
+from marxbot_mj.runner.generate import GenerateConfig, generate
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.stations import station_parts
 
 
 @pytest.fixture(scope="module")
@@ -294,7 +294,8 @@ def test_only_the_recording_package_imports_rerun_and_it_imports_no_matplotlib()
 
 def test_names_from_a_dataset_never_leave_the_output_folder(tmp_path):
     """A crafted `initial_poses` attribute must not make a path outside the recordings."""
-    from marxbot_mj.dataset import RUN_KEYS, DatasetWriter
+    from marxbot_mj.data.dataset import RUN_KEYS
+    from marxbot_mj.data.writer import DatasetWriter
 
     source = tmp_path / "source"
     generate(GenerateConfig.for_demo("demo-circle"), source, progress=False)

@@ -2,8 +2,8 @@
 
 import json
 
-from training.experiments import OURS, Preset, Training
-from training.report import _dagger_rows, _seed_groups, _seed_rows
+from training.stages.presets import OURS, Preset, Training
+from training.stages.report import _dagger_rows, _seed_groups, _seed_rows
 
 
 def _result(name: str, seed: int, docking: float, median_m: float) -> dict:

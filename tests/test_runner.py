@@ -8,13 +8,13 @@ import threading
 import numpy as np
 import pytest
 
-from marxbot_mj import constants as C
-from marxbot_mj.episode import EpisodeConfig
-from marxbot_mj.model import build_model, build_static_model
-from marxbot_mj.mujoco_backend import MujocoBatchBackend, lane_layout
-from marxbot_mj.runner import BatchRunner
-from marxbot_mj.runs import draw_runs
-from marxbot_mj.station import station_distance
+from marxbot_mj.episode.rules import EpisodeConfig
+from marxbot_mj.episode.runs import draw_runs
+from marxbot_mj.runner.batch import BatchRunner
+from marxbot_mj.runner.mujoco_backend import MujocoBatchBackend, lane_layout
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.scene import build_model, build_static_model
+from marxbot_mj.world.stations import station_distance
 
 
 def _random_poses(n: int, seed: int) -> np.ndarray:

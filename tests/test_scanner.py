@@ -1,4 +1,4 @@
-"""Tests of the 360-degree colour scan (marxbot_mj.scanner and Physics.scan).
+"""Tests of the 360-degree colour scan (marxbot_mj.world.scanner and Physics.scan).
 
 Expected readings are computed here by hand: 2-D ray/box intersections against the station
 boxes as docs/PAPER.md gives them (the boxes are 0.40 m tall and the rays horizontal
@@ -16,8 +16,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from marxbot_mj import constants as C
-from marxbot_mj import scanner
+from marxbot_mj.world import constants as C
+from marxbot_mj.world import scanner
 
 N_RAYS = 180
 RANGE = 1.5

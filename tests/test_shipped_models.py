@@ -5,9 +5,9 @@ from pathlib import Path
 
 import pytest
 
-from training.checkpoint import load_checkpoint
-from training.config import EvaluateConfig
-from training.evaluate import evaluate
+from training.net.checkpoint import load_checkpoint
+from training.stages.config import EvaluateConfig
+from training.stages.evaluate import evaluate
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
 SHIPPED = {"task1-poly": ("fixed_goal", "poly"), "task1-mono": ("fixed_goal", "mono"),

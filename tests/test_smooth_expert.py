@@ -1,4 +1,4 @@
-"""The 'smooth' expert (marxbot_mj.smooth, docking, search, planner) on the exact unicycle.
+"""The 'smooth' expert (marxbot_mj.expert.smooth, docking, search, planner) on the exact unicycle.
 
 No MuJoCo except where a test says so. The file runs in well under a minute.
 """
@@ -13,17 +13,26 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from marxbot_mj import constants as C
-from marxbot_mj.docking import NearGoalConfig, goal_frame, near_goal_law
-from marxbot_mj.episode import EXPERTS, EpisodeConfig, expert_config
-from marxbot_mj.expert import Expert, ExpertConfig
-from marxbot_mj.geometry import wrap_angle
-from marxbot_mj.planner import BASE, GOAL, WAYPOINT, PlannerConfig, plan, rollout, waypoints
-from marxbot_mj.runs import draw_runs
-from marxbot_mj.search import SearchConfig, arc_positions, arc_sees_within
-from marxbot_mj.smooth import BACKOFF, FAR, NEAR, SEARCH, TURN, SmoothExpert, SmoothExpertConfig
-from marxbot_mj.station import station_distance
-from marxbot_mj.unicycle import TASK1_GOAL, arc_step, simulate
+from marxbot_mj.episode.rules import EXPERTS, EpisodeConfig, expert_config
+from marxbot_mj.episode.runs import draw_runs
+from marxbot_mj.expert.config import ExpertConfig
+from marxbot_mj.expert.law import Expert
+from marxbot_mj.expert.near_goal import NearGoalConfig, goal_frame, near_goal_law
+from marxbot_mj.expert.planner import BASE, GOAL, WAYPOINT, PlannerConfig, plan, rollout, waypoints
+from marxbot_mj.expert.search import SearchConfig, arc_positions, arc_sees_within
+from marxbot_mj.expert.smooth import (
+    BACKOFF,
+    FAR,
+    NEAR,
+    SEARCH,
+    TURN,
+    SmoothExpert,
+    SmoothExpertConfig,
+)
+from marxbot_mj.expert.unicycle import TASK1_GOAL, arc_step, simulate
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.geometry import wrap_angle
+from marxbot_mj.world.stations import station_distance
 
 NEAR_CFG = NearGoalConfig()
 SMOOTH = expert_config("smooth", "fixed_goal")

@@ -1,4 +1,5 @@
-"""Tests of the dm_control tasks (marxbot_mj.tasks): dm_env conformance, specs, episode ends,
+"""Tests of the dm_control tasks (marxbot_mj.episode.environment): dm_env conformance, specs,
+episode ends,
 the expert reaching the goal, rewards, reset and goal distributions, seeding and bad input."""
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import pytest
 from dm_env import specs, test_utils
 
 import marxbot_mj
-from marxbot_mj import tasks
+from marxbot_mj.episode import environment as tasks
 
 GOAL = (0.3898, 0.0, math.pi)  # docs/PAPER.md, Task 1
 POSITION_TOLERANCE, HEADING_TOLERANCE = 1e-3, math.radians(0.5)
@@ -196,7 +197,7 @@ def test_expert_reaches_the_goal_and_the_episode_ends_10_steps_later(seed):
         if first_at_goal is None and _at_goal(timestep.observation["privileged_robot_pose"], GOAL):
             first_at_goal = step
     assert first_at_goal is not None, "the expert never reached the goal"
-    # the command given at the goal, then 10 more (marxbot_mj.episode, as the datasets record)
+    # the command given at the goal, then 10 more (marxbot_mj.episode.rules, as the datasets record)
     assert step == first_at_goal + 11
     assert timestep.discount == 0.0
     assert timestep.reward > 0.9

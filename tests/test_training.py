@@ -14,25 +14,25 @@ import torch
 import torch.nn.functional as F
 
 from marxbot_cli.main import main
-from marxbot_mj.expert import clamp_keeping_curvature
-from training import bench
-from training.checkpoint import CheckpointError, load_checkpoint, load_model
-from training.config import NETWORKS, RECIPES, ModelConfig, TrainConfig
-from training.data import DataError, load_splits, write_synthetic_dataset
-from training.metrics import r2_original, r2_score, regression_metrics, velocities
-from training.models import ScanNet, build_model
-from training.policy import NetworkPolicy
-from training.targets import TargetScale
-from training.train import (
-    TrainingError,
+from marxbot_mj.expert.law import clamp_keeping_curvature
+from training.fit.config import RECIPES, TrainConfig
+from training.fit.data import DataError, load_splits, write_synthetic_dataset
+from training.fit.metrics import r2_original, r2_score, regression_metrics, velocities
+from training.fit.step import (
     learning_rate,
     loss_function,
     near_goal_weights,
-    train,
     train_step,
     with_pose_loss,
     with_sample_weights,
 )
+from training.fit.targets import TargetScale
+from training.fit.train import TrainingError, train
+from training.net.checkpoint import CheckpointError, load_checkpoint, load_model
+from training.net.config import NETWORKS, ModelConfig
+from training.net.scan_net import ScanNet, build_model
+from training.stages.policy import NetworkPolicy
+from training.studies import bench
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -213,8 +213,8 @@ def test_a_pose_network_learns_the_station_from_turned_scans(tmp_path, monkeypat
 
 
 def test_the_control_head_refits_to_commands_of_the_true_poses():
-    from training.control_fit import mlp_forward, refit_control
-    from training.models import robot_frame
+    from training.fit.control_fit import mlp_forward, refit_control
+    from training.net.scan_net import robot_frame
 
     torch.manual_seed(0)
     model = build_model(ModelConfig("maxpool", goal_conditioned=True, goal_join="pose"))
@@ -235,9 +235,9 @@ def test_the_control_head_refits_to_commands_of_the_true_poses():
 
 
 def test_near_goal_commands_are_relabelled_afresh_and_far_ones_kept():
-    from marxbot_mj.episode import expert_config
-    from marxbot_mj.expert import Expert
-    from training.control_fit import relabel_near_goal
+    from marxbot_mj.episode.rules import expert_config
+    from marxbot_mj.expert.law import Expert
+    from training.fit.control_fit import relabel_near_goal
 
     goal = np.array([[0.8, 0.0, 0.0], [0.8, 0.0, 0.0], [0.8, 0.0, 0.0]])
     # 40 cm away; stalled 5 mm beside the goal (facing it, no distance to go along the heading);
@@ -300,7 +300,7 @@ def test_new_runs_use_the_fused_adam_and_older_checkpoints_resume_with_their_own
 
     # A run checkpointed before Adam was fused (its saved settings say so) goes on unfused,
     # exactly as it would have without the interruption.
-    import training.train as train_module
+    import training.fit.train as train_module
 
     def unfused(model, lr):
         return torch.optim.Adam(model.parameters(), lr=lr)
@@ -555,7 +555,7 @@ def test_an_epoch_of_few_steps_is_warned_about(tmp_path, dataset):
 
 
 def test_a_non_finite_loss_stops_training_naming_the_epoch(tmp_path, dataset, monkeypatch):
-    import training.train as loop
+    import training.fit.train as loop
 
     calls = []
 
@@ -599,7 +599,7 @@ def test_training_on_several_datasets_aggregates_them(tmp_path, dataset):
 
 
 def test_the_asinh_loss_weighs_small_commands_near_the_goal():
-    from training.targets import asinh_loss
+    from training.fit.targets import asinh_loss
 
     loss = asinh_loss(TargetScale("none"))
     stop = torch.zeros(1, 2)
@@ -623,7 +623,7 @@ def test_training_with_the_asinh_loss(tmp_path, dataset):
 
 
 def test_oracle_sees_the_goal_and_the_station_in_the_robot_frame(tmp_path):
-    from training.oracle import oracle_fit, relative_poses
+    from training.studies.oracle import oracle_fit, relative_poses
 
     # At (1, 0) facing +y, the origin (goal and station) lies 1 m to the left, turned -90°.
     poses = relative_poses(np.array([[1.0, 0.0, np.pi / 2]]), np.array([[0.0, 0.0, 0.0]]))
@@ -635,9 +635,9 @@ def test_oracle_sees_the_goal_and_the_station_in_the_robot_frame(tmp_path):
 
 
 def test_driving_from_true_poses_docks_with_the_experts_law_and_not_standing_still():
-    from marxbot_mj.episode import EpisodeConfig
-    from marxbot_mj.expert import Expert
-    from training.oracle import drive_from_true_poses
+    from marxbot_mj.episode.rules import EpisodeConfig
+    from marxbot_mj.expert.law import Expert
+    from training.studies.oracle import drive_from_true_poses
 
     episode = EpisodeConfig(station="poly")
     expert = Expert(episode.expert_config)
@@ -655,7 +655,7 @@ def test_driving_from_true_poses_docks_with_the_experts_law_and_not_standing_sti
 
 
 def test_a_station_seen_turned_puts_the_robot_turned_about_the_station():
-    from training.oracle import misperceived
+    from training.studies.oracle import misperceived
 
     pose = np.array([[0.3, -0.7, 1.1], [1.0, 0.0, 0.0]])
     np.testing.assert_allclose(misperceived(pose, np.zeros((2, 3))), pose, atol=1e-6)

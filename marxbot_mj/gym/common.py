@@ -14,12 +14,14 @@ import numpy as np
 from gymnasium import spaces
 from shimmy.utils.dm_env import dm_spec2gym_space
 
-from marxbot_mj import constants as C
-from marxbot_mj import episode as E
-from marxbot_mj.geometry import docked, goal_reached, pose_errors
-from marxbot_mj.tasks import DockingTask
+from marxbot_mj.episode import rules as E
+from marxbot_mj.episode import tasks
+from marxbot_mj.episode.environment import DockingTask
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.geometry import docked, goal_reached, pose_errors
 
-ENV_IDS = {"marxbot_mj/FixedGoal-v0": "fixed_goal", "marxbot_mj/RingGoal-v0": "ring_goal"}
+# Gymnasium id -> task name, one per task of the registry when this module was imported.
+ENV_IDS = {tasks.get(name).gym_id: name for name in tasks.names()}
 PRIVILEGED = "privileged_robot_pose"
 POLICY_KEYS = ("goal", "scan_colour", "scan_distance")  # what a policy sees by default
 # The other fields of EpisodeConfig, taken as keyword arguments by both envs.

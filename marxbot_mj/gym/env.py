@@ -26,9 +26,9 @@ from gymnasium.error import ResetNeeded
 from gymnasium.utils import EzPickle
 from shimmy.dm_control_compatibility import DmControlCompatibilityV0
 
-from marxbot_mj import constants as C
-from marxbot_mj import tasks
+from marxbot_mj.episode import environment as tasks
 from marxbot_mj.gym import common
+from marxbot_mj.world import constants as C
 
 RENDER_MODES = ("rgb_array",)
 _RENDER = ("render_mode", "privileged", "camera", "width", "height")

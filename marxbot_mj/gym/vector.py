@@ -26,10 +26,10 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from marxbot_mj import episode as E
+from marxbot_mj.episode import rules as E
+from marxbot_mj.episode.runs import draw_run
 from marxbot_mj.gym import common
-from marxbot_mj.runner import BatchRunner
-from marxbot_mj.runs import draw_run
+from marxbot_mj.runner.batch import BatchRunner
 
 _REFUSED = {
     "render_mode": "the vector env does not render: render a single env "

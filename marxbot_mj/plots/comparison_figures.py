@@ -5,8 +5,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from marxbot_mj.closed_loop import check_same_runs
-from marxbot_mj.dataset import Dataset
+from marxbot_mj.data.dataset import Dataset
+from marxbot_mj.metrics.closed_loop import check_same_runs
 from marxbot_mj.plots.draw import new_figure, save, xy_axes
 from marxbot_mj.plots.panels import (
     HEATMAP_CELL,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from marxbot_mj.dataset import Dataset
+from marxbot_mj.data.dataset import Dataset
 from marxbot_mj.plots.draw import new_figure, save, xy_axes, xy_figure_height
 from marxbot_mj.plots.panels import (
     HEATMAP_CELL,

@@ -14,8 +14,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
-from marxbot_mj import constants as C
-from marxbot_mj.station import BOXES, station_parts
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.stations import BOXES, station_parts
 
 DPI = 120
 _RUN_COLOURS = "tab10"

@@ -12,9 +12,7 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from marxbot_mj import constants as C
-from marxbot_mj.dataset import Dataset
-from marxbot_mj.geometry import pose_errors
+from marxbot_mj.data.dataset import Dataset
 from marxbot_mj.plots.draw import (
     draw_goal,
     draw_range,
@@ -34,7 +32,9 @@ from marxbot_mj.plots.stats import (
     reached_text,
     station,
 )
-from marxbot_mj.station import BOXES
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.geometry import pose_errors
+from marxbot_mj.world.stations import BOXES
 
 HEATMAP_CELL = 0.02  # m, side of a heat-map cell
 LOG_FLOOR = 1e-6  # m or rad: errors below it are drawn at it on log axes
@@ -334,7 +334,7 @@ def plot_error_cdfs(axes: Sequence[Axes], sets: Sequence[PolicySet]) -> None:
     """Fraction of runs whose final position (left) and heading (right) error is within a
     tolerance, against the tolerance; crosses: both within the paired tolerances of
     `closed_loop.TOLERANCES` (strict 1 mm, 0.5° ... docking 2 cm, 5°)."""
-    from marxbot_mj.closed_loop import TOLERANCES
+    from marxbot_mj.metrics.closed_loop import TOLERANCES
 
     for label, ds, colour in sets:
         position, heading = pose_errors(ds.runs["final_pose"], ds.runs["goal_pose"])

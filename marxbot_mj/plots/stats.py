@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from marxbot_mj.dataset import Dataset
+from marxbot_mj.data.dataset import Dataset
 
 QUANTILES = (0.10, 0.25, 0.50, 0.75, 0.90)  # rows of `error_bands`: decile, quartile, median, ...
 

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from marxbot_mj.closed_loop import check_same_runs
-from marxbot_mj.dataset import Dataset
+from marxbot_mj.data.dataset import Dataset
+from marxbot_mj.metrics.closed_loop import check_same_runs
 from marxbot_mj.recording.layout import blueprint
 from marxbot_mj.recording.log import entity_name, log_run, log_world, scan_points
 

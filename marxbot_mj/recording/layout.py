@@ -8,7 +8,7 @@ import numpy as np
 import rerun.blueprint as rrb
 
 from marxbot_mj.recording.log import Run
-from marxbot_mj.station import BOXES
+from marxbot_mj.world.stations import BOXES
 
 _MIN_VIEW = 3.0  # m, smallest extent the top view shows
 

@@ -12,9 +12,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import rerun as rr
 
-from marxbot_mj import constants as C
-from marxbot_mj.station import HEIGHT as STATION_HEIGHT
-from marxbot_mj.station import station_parts
+from marxbot_mj.world import constants as C
+from marxbot_mj.world.stations import HEIGHT as STATION_HEIGHT
+from marxbot_mj.world.stations import station_parts
 
 _TRAJECTORY_Z = 0.004  # m: paths lie just above the floor grid
 _POINT_RADIUS = -3.0  # negative: UI points, so scan points stay visible at any zoom

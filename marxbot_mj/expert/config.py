@@ -1,0 +1,111 @@
+"""The expert's parameters: the paper's gains in SI units, the robot's limits (read from
+`world.constants`) and our additions, each marked. Validated on construction."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from marxbot_mj.world import constants as C
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Parameters of the expert. Defaults are the paper's values converted to SI units."""
+
+    k1: float = 1.0  # paper, Sec. "Omniscient controller"
+    k2: float = 3.0  # paper
+    k3: float = 2.0  # paper; v <= k3 * r near the goal
+    lam: float = 2.0  # paper (lambda)
+    beta: float = 4e-5  # paper's 0.4 is in cm units; beta*|kappa|^2 with kappa in 1/m -> 0.4e-4
+    v_max: float = C.MAX_WHEEL_SPEED  # m/s, Enki marXbot max speed
+    axle: float = C.AXLE  # m, distance between the wheels (Enki DifferentialWheeled(15, ...))
+    max_wheel_speed: float = C.MAX_WHEEL_SPEED  # m/s rim speed clamp (Enki)
+    reverse_gear: bool = True  # Task 1 strip trick (paper); False for Task 2 ring goals
+    strip_x: tuple[float, float] = (0.0, 0.3898)  # m, station frame: from station to goal x
+    strip_half_width: float = C.ROBOT_RADIUS  # m, |y| bound of the strip
+    # m; ours: once in reverse, stay in reverse until the robot is this far outside the strip
+    # (0 = re-check the strip every step, as the paper did; it chatters at the goal).
+    hysteresis: float = 0.05
+    # Ours, off in the paper's law: when the straight line to the goal crosses the station
+    # (boxes grown by detour_margin), steer to waypoints beside it instead (docs/EXPERT.md).
+    detour: bool = False
+    detour_margin: float = 0.09  # m: robot radius + 5 mm
+    detour_front: tuple[float, float] = (0.35, 0.45)  # m: waypoint beside the opening (y mirrored)
+    detour_back: tuple[float, float] = (-0.35, 0.40)  # m: waypoint beside the back wall
+    detour_exit: tuple[float, float] = (0.9, 0.7)  # m: x of the waypoint straight out of the
+    # cavity, and the x past which it is released (a robot in the cavity facing out in forward
+    # gear cannot turn round between the arms)
+    # Ours, off in the paper's law: enter the reverse gear only facing the goal heading (within
+    # 90 deg), the overshoot it is meant for; a robot in the strip facing away drives out forwards
+    # instead of reversing into the cavity.
+    reverse_when_facing: bool = False
+
+    def __post_init__(self) -> None:
+        positive = (
+            "k1",
+            "k2",
+            "k3",
+            "beta",
+            "v_max",
+            "axle",
+            "max_wheel_speed",
+            "strip_half_width",
+            "detour_margin",
+        )
+        for f in fields(ExpertConfig):  # a subclass validates the fields it adds
+            name = f.name
+            value = getattr(self, name)
+            if name in ("reverse_gear", "detour", "reverse_when_facing"):
+                if not isinstance(value, (bool, np.bool_)):
+                    raise ValueError(f"ExpertConfig.{name} must be a bool, got {value!r}")
+                object.__setattr__(self, name, bool(value))
+                continue
+            if name in ("detour_front", "detour_back", "detour_exit"):
+                try:
+                    pair = tuple(_real(name, v) for v in value)
+                except TypeError as exc:
+                    raise ValueError(
+                        f"ExpertConfig.{name} must be a pair (x, y), got {value!r}"
+                    ) from exc
+                if len(pair) != 2:
+                    raise ValueError(f"ExpertConfig.{name} must be a pair (x, y), got {value!r}")
+                object.__setattr__(self, name, pair)
+                continue
+            if name == "strip_x":
+                try:
+                    lo, hi = (_real(name, v) for v in value)
+                except TypeError as exc:
+                    raise ValueError(
+                        f"ExpertConfig.strip_x must be a pair (x_min, x_max), got {value!r}"
+                    ) from exc
+                except ValueError as exc:
+                    if "must be a real" in str(exc):
+                        raise
+                    raise ValueError(
+                        f"ExpertConfig.strip_x must be a pair (x_min, x_max), got {value!r}"
+                    ) from exc
+                if not lo < hi:
+                    raise ValueError(f"ExpertConfig.strip_x must have x_min < x_max, got {value!r}")
+                object.__setattr__(self, name, (lo, hi))
+                continue
+            x = _real(name, value)
+            if name in positive and not x > 0:
+                raise ValueError(f"ExpertConfig.{name} must be > 0, got {value!r}")
+            if name == "lam" and not x > 1:
+                raise ValueError(f"ExpertConfig.lam must be > 1 (paper: lambda > 1), got {value!r}")
+            if name == "hysteresis" and not x >= 0:
+                raise ValueError(f"ExpertConfig.hysteresis must be >= 0, got {value!r}")
+            object.__setattr__(self, name, x)
+
+
+def _real(name: str, value: object) -> float:
+    """`value` as a finite float, or ValueError naming the field."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        raise ValueError(f"ExpertConfig.{name} must be a real number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ValueError(f"ExpertConfig.{name} must be finite, got {value!r}")
+    return x

@@ -1,0 +1,1 @@
+"""What a set of runs scored: closed-loop metrics and R2 scores of commands."""

@@ -1,0 +1,97 @@
+"""What the network learns to output, and the scale it learns it in.
+
+A loss on the two wheel speeds weighs the angular velocity very little: with L = 0.15 m,
+MSE(l, r) = 2 MSE(v) + (L²/2) MSE(omega), so an error of 1 rad/s costs as much as one of 0.075
+m/s. Standardising the targets — as (v, omega) or per wheel, with the training split's mean and
+spread — gives both halves their weight. The network is trained to output the standardised
+targets and, when saved for use, the inverse map is folded into its last layer, so every
+checkpoint's network outputs wheel speeds (m/s) whatever it was trained in.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from marxbot_mj.world.constants import AXLE
+
+NORMALISATIONS = ("none", "wheels", "velocities")
+# Scales of the asinh loss: below them a command's error counts in full, above them it counts
+# less and less (logarithmically): the expert's last millimetres are driven at a few mm/s.
+ASINH_SCALE = (0.005, 0.05)  # m/s of v, rad/s of omega
+
+
+def asinh_loss(scale: TargetScale):
+    """A loss on predictions and targets in `scale`: the MSE of asinh(v / 5 mm/s) and
+    asinh(omega / 0.05 rad/s), so a 2 mm/s error as the robot stops weighs more than a 4 cm/s
+    one while it drives (7 times, where the MSE of v weighs it 400 times less)."""
+    to_velocities = torch.tensor([[0.5, 0.5], [-1 / AXLE, 1 / AXLE]], dtype=torch.float64)
+    s = torch.tensor(ASINH_SCALE, dtype=torch.float64)
+
+    def loss(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        a, scales = to_velocities.to(prediction), s.to(prediction)
+        compress = [torch.asinh(scale.to_wheels(x) @ a.T / scales) for x in (prediction, target)]
+        return torch.nn.functional.mse_loss(*compress)
+
+    return loss
+
+
+class TargetScale:
+    """z = (t A^T - mean) / std for wheel speeds t (N, 2); A maps (l, r) to (v, omega) for
+    'velocities', is the identity for 'wheels'; 'none' leaves t as it is."""
+
+    def __init__(self, kind: str, target: torch.Tensor | None = None, *, state: dict | None = None):
+        if kind not in NORMALISATIONS:
+            raise ValueError(f"unknown normalisation {kind!r}; choose one of {NORMALISATIONS}")
+        self.kind = kind
+        a = torch.eye(2, dtype=torch.float64)
+        if kind == "velocities":
+            a = torch.tensor([[0.5, 0.5], [-1 / AXLE, 1 / AXLE]], dtype=torch.float64)
+        if state is not None:
+            mean, std = torch.tensor(state["mean"]), torch.tensor(state["std"])
+        elif kind == "none" or target is None:
+            mean, std = torch.zeros(2, dtype=torch.float64), torch.ones(2, dtype=torch.float64)
+        else:
+            q = target.double() @ a.T
+            mean, std = q.mean(0), q.std(0).clamp_min(1e-9)
+        self.a, self.mean, self.std = a, mean.double(), std.double()
+
+    def state(self) -> dict:
+        """What a checkpoint stores to rebuild the scale (JSON-ready)."""
+        return {"kind": self.kind, "mean": self.mean.tolist(), "std": self.std.tolist()}
+
+    def to_z(self, wheels: torch.Tensor) -> torch.Tensor:
+        if self.kind == "none":
+            return wheels
+        a, mean, std = (x.to(wheels) for x in (self.a, self.mean, self.std))
+        return (wheels @ a.T - mean) / std
+
+    def to_wheels(self, z: torch.Tensor) -> torch.Tensor:
+        if self.kind == "none":
+            return z
+        a_inv, mean, std = (x.to(z) for x in (torch.linalg.inv(self.a), self.mean, self.std))
+        return (z * std + mean) @ a_inv.T
+
+    def folded(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """A copy of a network's `state_dict` whose last layer (fc3) outputs wheel speeds."""
+        out = {k: v.clone() for k, v in state.items()}
+        if self.kind == "none":
+            return out
+        m = torch.linalg.inv(self.a) @ torch.diag(self.std)
+        weight, bias = state["fc3.weight"].double(), state["fc3.bias"].double()
+        out["fc3.weight"] = (m @ weight).to(state["fc3.weight"].dtype)
+        out["fc3.bias"] = (m @ bias + torch.linalg.inv(self.a) @ self.mean).to(
+            state["fc3.bias"].dtype
+        )
+        return out
+
+    def unfolded(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The inverse of `folded`: a wheel-output network made to output standardised targets
+        (to warm-start training from a saved checkpoint)."""
+        out = {k: v.clone() for k, v in state.items()}
+        if self.kind == "none":
+            return out
+        m = torch.diag(1 / self.std) @ self.a  # z = (w A^T - mean) / std on fc3's output
+        weight, bias = state["fc3.weight"].double(), state["fc3.bias"].double()
+        out["fc3.weight"] = (m @ weight).to(state["fc3.weight"].dtype)
+        out["fc3.bias"] = (m @ bias - self.mean / self.std).to(state["fc3.bias"].dtype)
+        return out

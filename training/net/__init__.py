@@ -1,0 +1,1 @@
+"""Policies as networks: their configs, model classes, the CPU convolution path and checkpoints."""

@@ -1,0 +1,181 @@
+"""The networks' configurations: which of the paper's networks (or ours), and the rule that a
+network must see what its task varies. Frozen, validated dataclasses that import no torch, so
+the command line builds its options from them and answers `--help` at once. Defaults are the
+paper's (docs/PAPER.md, "Networks") unless marked ours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from marxbot_mj.episode import tasks
+
+ARCHS = ("baseline", "maxpool")
+GOAL_JOINS = ("fc1", "every", "pose")  # training.net.scan_net.ScanNet: where the goal joins
+SCAN_INPUTS = (
+    "distance",
+    "inverse",
+)  # training.net.scan_net.ScanNet: the range channel's transform
+
+
+def differing_keys(stored: dict, asked: dict, prefix: str = "") -> list[str]:
+    """The keys (dotted, into nested configs) whose values differ between two config dicts; a
+    key absent from one side (an option left out of to_dict at its default) counts."""
+    found = []
+    for key in sorted({*stored, *asked}):
+        a, b = stored.get(key), asked.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            found += differing_keys(a, b, f"{prefix}{key}.")
+        elif a != b:
+            found.append(prefix + key)
+    return found
+
+
+def _positive_int(name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Which of the paper's networks (by name: `NETWORKS`)."""
+
+    arch: str = field(
+        default="baseline",
+        metadata={"help": "the paper's networks: three convolutions, or max pooling after the "
+                  "second", "choices": ARCHS},
+    )  # fmt: skip
+    dropout: float = field(
+        default=0.0, metadata={"help": "dropout after fc1 and fc2; the paper's '+ dropout': 0.5"}
+    )
+    goal_conditioned: bool = field(
+        default=False,
+        metadata={"help": "the goal pose joins fc1's input (Task 2's network)"},
+    )
+    goal_join: str = field(
+        default="fc1",
+        metadata={"help": "where the goal joins a goal-conditioned network: fc1 (the paper), "
+                  "every fully connected layer, or pose (ours): the network estimates the "
+                  "station's pose in the robot frame from the scan (trained against the true "
+                  "one), turns the goal into the robot frame with it, and an MLP maps both to "
+                  "the wheel speeds", "choices": GOAL_JOINS},
+    )  # fmt: skip
+    scan_input: str = field(
+        default="distance",
+        metadata={"help": "the range channel the network sees: the distance (m, the paper), or "
+                  "its inverse (1/m, ours), which resolves near surfaces more finely",
+                  "choices": SCAN_INPUTS},
+    )  # fmt: skip
+    colour_from: float = field(
+        default=0.0,
+        metadata={"help": "the colour channels count only for hits at least this far (m), "
+                  "fading in over the next half of it (ours: 0.5, full from 0.75 m); nearer, "
+                  "the network sees the range alone, whose fine changes place it at the goal, "
+                  "where colour edges move a whole ray at a time; 0: colour everywhere (the "
+                  "paper)"},
+    )  # fmt: skip
+    estimate_turns: int = field(
+        default=1,
+        metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
+                  "when driving, average its estimate over this many copies of the scan turned "
+                  "evenly round, each turned back (ours: 4, quarter turns; 1: the scan as it "
+                  "is); their errors differ, so the mean is finer"},
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        if self.arch not in ARCHS:
+            raise ValueError(f"unknown arch {self.arch!r}; choose one of {ARCHS}")
+        if (
+            isinstance(self.dropout, bool)
+            or not isinstance(self.dropout, int | float)
+            or not 0.0 <= self.dropout < 1.0
+        ):
+            raise ValueError(f"dropout must be a probability in [0, 1), got {self.dropout!r}")
+        if not isinstance(self.goal_conditioned, bool):
+            raise ValueError(f"goal_conditioned must be a bool, got {self.goal_conditioned!r}")
+        if self.goal_join not in GOAL_JOINS:
+            raise ValueError(
+                f"unknown goal_join {self.goal_join!r}; choose one of {', '.join(GOAL_JOINS)}"
+            )
+        if self.scan_input not in SCAN_INPUTS:
+            raise ValueError(
+                f"unknown scan_input {self.scan_input!r}; choose one of {', '.join(SCAN_INPUTS)}"
+            )
+        start = self.colour_from
+        if isinstance(start, bool) or not isinstance(start, int | float) or not 0 <= start < 1.5:
+            raise ValueError(
+                f"colour_from must be a distance in [0, 1.5) m (the scanner's range; 0: colour "
+                f"everywhere), got {start!r}"
+            )
+        turns = self.estimate_turns
+        if isinstance(turns, bool) or not isinstance(turns, int) or turns < 1 or 180 % turns:
+            raise ValueError(
+                f"estimate_turns must be a whole divisor of the 180 rays (1, 2, 3, 4, 5, 6, 9, "
+                f"10, 12, ...), so the turns are even, got {turns!r}"
+            )
+        if turns > 1 and not self.estimates_pose:
+            raise ValueError(
+                "estimate_turns averages the station's estimate, so it needs a network that "
+                "estimates it: add --goal-conditioned --goal-join pose, or drop --estimate-turns"
+            )
+
+    @property
+    def name(self) -> str:
+        return (
+            self.arch
+            + ("+dropout" if self.dropout else "")
+            + ("+goal" if self.goal_conditioned else "")
+            + (f"@{self.goal_join}" if self.goal_conditioned and self.goal_join != "fc1" else "")
+            + ("+inverse" if self.scan_input == "inverse" else "")
+            + (f"+colour{self.colour_from:g}" if self.colour_from else "")
+            + (f"+turns{self.estimate_turns}" if self.estimate_turns > 1 else "")
+        )
+
+    @property
+    def colour_fade(self) -> float:
+        """Metres over which the colour fades in beyond `colour_from` (half of it)."""
+        return self.colour_from / 2
+
+    @property
+    def estimates_pose(self) -> bool:
+        """Whether the network estimates the station's pose (and is trained against it)."""
+        return self.goal_conditioned and self.goal_join == "pose"
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        if self.scan_input == "distance":  # the paper's input: as written before the option
+            del data["scan_input"]
+        if self.estimate_turns == 1:  # as written before the option
+            del data["estimate_turns"]
+        if not self.colour_from:  # as written before the option
+            del data["colour_from"]
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        unknown = set(data) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown model config keys {sorted(unknown)}")
+        return cls(**data)
+
+
+def check_network_fits_task(goal_conditioned: bool, task: str | None, where: str) -> None:
+    """Refuse a network that cannot see what the task varies: a goal-blind one on a task whose
+    goal changes from run to run (the same rule for training and for evaluation)."""
+    if task is not None and tasks.get(task).goal_conditioned and not goal_conditioned:
+        raise ValueError(
+            f"{where} is {task}: its goal differs from run to run, so the network must see it; "
+            "use a goal-conditioned network (--goal-conditioned)"
+        )
+
+
+# The networks by name: the paper's table and Task 2's.
+NETWORKS = {
+    "baseline": ModelConfig("baseline"),
+    "baseline+dropout": ModelConfig("baseline", dropout=0.5),
+    "maxpool": ModelConfig("maxpool"),
+    "maxpool+dropout": ModelConfig("maxpool", dropout=0.5),
+    "task2": ModelConfig("maxpool", dropout=0.5, goal_conditioned=True),
+    "task2@pose": ModelConfig("maxpool", goal_conditioned=True, goal_join="pose"),
+}

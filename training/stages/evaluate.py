@@ -1,0 +1,169 @@
+"""Closed-loop evaluation: the learned network drives the robot, beside the expert from the same
+starts, through the same batched runner (one batched forward pass per control step).
+
+Output folder::
+
+    OUT/expert/, OUT/learned/          run datasets (docs/DATASET.md) from the same initial poses
+    OUT/demo-circle/{expert,learned}/  the paper's demo starts, for the trajectory figures
+    OUT/demo-various/{expert,learned}/
+    OUT/metrics.json                   closed-loop metrics, learned and expert rows
+    OUT/figures/*.png, OUT/recordings/*.rrd
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from marxbot_mj.data.dataset import Dataset
+from marxbot_mj.episode.rules import EpisodeConfig
+from marxbot_mj.episode.runs import DEMO_POSES, GenerateConfig
+from marxbot_mj.metrics.closed_loop import closed_loop_metrics
+from marxbot_mj.runner.generate import generate
+from training.net.config import ModelConfig, check_network_fits_task
+from training.stages.config import EvaluateConfig
+from training.stages.presets import PAPER_CLOSED_LOOP
+
+
+def _run_pair(
+    config: GenerateConfig, policy, name: str, out: Path, threads: int, which: str
+) -> tuple[Path, Path]:
+    """The expert's and the network's runs of one run set (`which`: main, demo-circle, ...)."""
+    expert_dir, learned_dir = out / "expert", out / "learned"
+    generate(config, expert_dir, threads=threads, label=f"{which}: expert")
+    short = name.split(" (")[0]
+    generate(
+        config, learned_dir, threads=threads, policy=policy, policy_name=name,
+        label=f"{which}: {short}",
+    )  # fmt: skip
+    return expert_dir, learned_dir
+
+
+def network_digest(checkpoint: str | Path) -> str:
+    """What names a trained network in its evaluations: its checkpoint file's SHA-256, 12 hex."""
+    from training.net.checkpoint import checkpoint_path
+
+    return hashlib.sha256(checkpoint_path(checkpoint).read_bytes()).hexdigest()[:12]
+
+
+def evaluate(
+    checkpoint: str | Path,
+    out: str | Path,
+    config: EvaluateConfig | None = None,
+    *,
+    threads: int = 0,
+    name: str | None = None,
+) -> dict[str, Any]:
+    """Drive `checkpoint`'s network from `config.runs` starts and the expert from the same; write
+    metrics, figures and recordings into `out`; return the metrics. Finished parts are reused.
+    `name`: what to call the network in progress bars and recordings (default: its kind, e.g.
+    'maxpool+dropout')."""
+    config = config or EvaluateConfig()
+    from training.stages.policy import NetworkPolicy
+
+    out = Path(out)
+    policy = NetworkPolicy.from_checkpoint(checkpoint)
+    trained_on = policy.info["dataset"]
+    station = config.station or trained_on["station"]
+    task = trained_on["task"]
+    check_network_fits_task(
+        policy.is_goal_conditioned, task, f"the task {checkpoint} was trained on"
+    )
+    digest = network_digest(checkpoint)
+    name = f"{name or ModelConfig.from_dict(policy.info['model']).name} ({digest})"
+    # The episode the training data played (its scanner settings above all), at `station`.
+    trained_episode = trained_on.get("episode", {})
+    episode = EpisodeConfig(**{**trained_episode, "task": task, "station": station})
+    runs = (
+        len(DEMO_POSES[config.initial_poses]) if config.initial_poses in DEMO_POSES else config.runs
+    )
+    main = GenerateConfig(episode, runs=runs, seed=config.seed, initial_poses=config.initial_poses)
+    expert_dir, learned_dir = _run_pair(main, policy, name, out, threads, "main")
+    demo_dirs = {}
+    if config.demos:
+        for demo, poses in DEMO_POSES.items():
+            demo_config = GenerateConfig(episode, len(poses), config.seed, demo)
+            demo_dirs[demo] = _run_pair(demo_config, policy, name, out / demo, threads, demo)
+
+    expert, learned = Dataset.open(expert_dir), Dataset.open(learned_dir)
+    metrics = {
+        "checkpoint": str(checkpoint),
+        "network": digest,
+        "task": task,
+        "station": station,
+        "trained_on_station": trained_on["station"],
+        "config": asdict(config),
+        "learned": closed_loop_metrics(learned, reference=expert),
+        "expert": closed_loop_metrics(expert, reference=expert),
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    if config.figures:
+        metrics["figures"] = [str(p) for p in _figures(out, expert_dir, learned_dir, demo_dirs)]
+    if config.rerun:
+        metrics["recordings"] = [
+            str(p) for p in _recordings(out, expert_dir, learned_dir, demo_dirs)
+        ]
+    return metrics
+
+
+def _figures(out: Path, expert_dir: Path, learned_dir: Path, demo_dirs: dict) -> list[Path]:
+    from marxbot_mj.plots import plot_comparison
+
+    figures = plot_comparison(expert_dir, learned_dir, out / "figures")
+    for demo, (e, learned) in demo_dirs.items():
+        figures += plot_comparison(e, learned, out / "figures" / demo)
+    return figures
+
+
+def _recordings(out: Path, expert_dir: Path, learned_dir: Path, demo_dirs: dict) -> list[Path]:
+    """Representative learned runs (fastest, median, slowest, misses) beside the expert's, and
+    the demo sets, each in one file."""
+    from marxbot_mj.recording import record_dataset
+
+    paths = record_dataset(learned_dir, out_dir=out / "recordings", compare_dir=expert_dir)
+    for e, learned in demo_dirs.values():
+        paths += record_dataset(learned, out_dir=out / "recordings", compare_dir=e)
+    return paths
+
+
+def headline(metrics: dict[str, Any], name: str = "learned") -> str:
+    """One line: the learned controller's docking and strict success and median final error,
+    beside the paper's closed-loop figure for the station (read off its figures)."""
+    m = metrics["learned"]
+    position, heading = (
+        m["final_position_error_m"]["median"],
+        m["final_heading_error_rad"]["median"],
+    )
+    paper = PAPER_CLOSED_LOOP.get((metrics.get("task"), metrics.get("station")))
+    beside = (
+        f"paper ({metrics['station']}): about {paper[0] * 100:g} cm / {paper[1]:g} rad, no success "
+        "rate given"
+        if paper
+        else "the paper gives no closed-loop figure for this task"
+    )
+    return (
+        f"{name}: docking (2 cm, 5°) {m['success_docking']:.1%}, strict (1 mm, 0.5°) "
+        f"{m['success_strict']:.1%}, median final error {position * 100:.2f} cm / "
+        f"{heading:.3f} rad over {m['runs']} runs; {beside}"
+    )
+
+
+def format_metrics(metrics: dict[str, Any]) -> str:
+    rows = []
+    for who in ("learned", "expert"):
+        m = metrics[who]
+        pos, head = m["final_position_error_m"], m["final_heading_error_rad"]
+        scores = m["command_vs_expert_along_own_trajectory"]
+        rows.append(
+            f"{who:8s} success {m['success_strict']:6.1%} strict (1 mm, 0.5°), "
+            f"{m['success_docking']:6.1%} docking (2 cm, 5°); final error median "
+            f"{pos['median'] * 100:.1f} cm / {head['median']:.3f} rad "
+            f"(p90 {pos['p90'] * 100:.1f} cm); "
+            f"touched station {m['station_contact_fraction']:.1%}; R² vs expert along own "
+            f"trajectory: linear {scores['r2_linear']:.3f}, angular {scores['r2_angular']:.3f}"
+        )
+    return "\n".join([*rows, headline(metrics)])

@@ -1,0 +1,1 @@
+"""Benchmarks and research studies: they are not the product, and nothing below imports them."""

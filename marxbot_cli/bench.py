@@ -101,7 +101,7 @@ class TrainBench:
     )
     networks: str = field(
         default="baseline,maxpool+dropout",
-        metadata={"help": "comma-separated networks (training.fit.config.NETWORKS)"},
+        metadata={"help": "comma-separated networks (training.net.config.NETWORKS)"},
     )
 
     def __post_init__(self) -> None:

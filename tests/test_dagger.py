@@ -140,7 +140,7 @@ def test_task2_dagger_drives_near_the_goal_on_a_memoryless_expert_s_commands():
     law; the pose network's control head is refitted there to the memoryless 'aligning'."""
     from marxbot_mj.episode.rules import MEMORY_EXPERTS
     from marxbot_mj.expert.near_goal import NearGoalConfig
-    from training.fit.control_fit import RELABEL_RADIUS
+    from marxbot_mj.world.constants import NEAR_GOAL_RELABEL_RADIUS as RELABEL_RADIUS
     from training.stages.presets import PRESETS
 
     preset = PRESETS["task2-poly-dagger"]

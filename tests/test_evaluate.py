@@ -113,9 +113,9 @@ def test_a_training_whose_network_task_or_settings_do_not_fit_is_refused():
     from training.net.config import ModelConfig
     from training.stages.presets import Training
 
-    with pytest.raises(ValueError, match="exactly for ring goals"):
+    with pytest.raises(ValueError, match="exactly where the goal varies"):
         Training("task1", ModelConfig("maxpool", goal_conditioned=True))
-    with pytest.raises(ValueError, match="exactly for ring goals"):
+    with pytest.raises(ValueError, match="exactly where the goal varies"):
         Training("task2", ModelConfig("maxpool"), EpisodeConfig(task="ring_goal"))
     with pytest.raises(ValueError, match=r"\['sead'\] are not TrainConfig settings"):
         Training("typo", ModelConfig("maxpool"), train={"sead": 1})

@@ -8,9 +8,11 @@ import zarr
 
 from marxbot_mj.data.dataset import RUN_KEYS, STEP_KEYS, Dataset, DatasetError
 from marxbot_mj.episode.rules import EpisodeConfig, expert_config
-from marxbot_mj.episode.runs import DEMO_POSES, NEAR_GOAL_HEADING, NEAR_GOAL_RADIUS, draw_runs
+from marxbot_mj.episode.runs import DEMO_POSES, draw_runs
 from marxbot_mj.runner.generate import GenerateConfig, generate
 from marxbot_mj.world import constants as C
+from marxbot_mj.world.constants import NEAR_GOAL_START_HEADING as NEAR_GOAL_HEADING
+from marxbot_mj.world.constants import NEAR_GOAL_START_RADIUS as NEAR_GOAL_RADIUS
 from marxbot_mj.world.geometry import wrap_angle
 from marxbot_mj.world.stations import station_distance
 

@@ -24,8 +24,6 @@ from marxbot_mj.world.stations import BOXES, station_distance
 INITIAL_POSES = ("uniform", "near-goal", "demo-circle", "demo-various")
 # 'near-goal' starts (ours): where a learned controller ends up when it misses the strict
 # tolerance, a few mm to cm off the goal, its heading a few degrees off the goal's.
-NEAR_GOAL_RADIUS = 0.06  # m
-NEAR_GOAL_HEADING = math.radians(30)  # rad, at most, either way
 
 # The paper's demo starts relative to the goal: (r, bearing from the goal, absolute heading).
 _DEMO_CIRCLE = [(2.0, k * 2 * math.pi / 10, k * 2 * math.pi / 10 - math.pi / 2) for k in range(10)]
@@ -74,13 +72,13 @@ def sample_initial_pose(goal: np.ndarray, random: np.random.RandomState) -> np.n
 
 
 def sample_near_goal_pose(goal: np.ndarray, random: np.random.RandomState) -> np.ndarray:
-    """(3,) pose uniform over the NEAR_GOAL_RADIUS disc round the goal, heading within
-    NEAR_GOAL_HEADING of the goal's, clear of the station by 1 cm."""
+    """(3,) pose uniform over the C.NEAR_GOAL_START_RADIUS disc round the goal, heading within
+    C.NEAR_GOAL_START_HEADING of the goal's, clear of the station by 1 cm."""
 
     def heading(r: np.random.RandomState) -> float:
-        return goal[2] + r.uniform(-NEAR_GOAL_HEADING, NEAR_GOAL_HEADING)
+        return goal[2] + r.uniform(-C.NEAR_GOAL_START_HEADING, C.NEAR_GOAL_START_HEADING)
 
-    return _clear_pose(goal, random, NEAR_GOAL_RADIUS, heading)
+    return _clear_pose(goal, random, C.NEAR_GOAL_START_RADIUS, heading)
 
 
 def check_initial_poses(initial_poses: str, runs: int) -> None:

@@ -52,3 +52,11 @@ GOAL_HEADING_TOLERANCE = math.radians(0.5)  # rad (paper)
 DOCKING_POSITION_TOLERANCE = 0.02  # m: a practical docking tolerance (ours)
 DOCKING_HEADING_TOLERANCE = math.radians(5.0)  # rad (ours)
 FLOOR_HALF_SIZE = 4.0  # m; poses must lie on the floor
+
+# --- "near the goal": four radii of four different things, each named for what it bounds (ours) ---
+# (The expert's near-goal law has its own entry and exit radii: `expert.near_goal.NearGoalConfig`
+# radius_in / radius_out, inside NEAR_GOAL_RELABEL_RADIUS, which a test checks.)
+NEAR_GOAL_START_RADIUS = 0.06  # m: 'near-goal' starts lie within it (where learners miss)
+NEAR_GOAL_START_HEADING = math.radians(30)  # rad: ... their heading within it of the goal's
+NEAR_GOAL_WEIGHT_RADIUS = 0.10  # m: training's --near-goal-weight weighs the states within it
+NEAR_GOAL_RELABEL_RADIUS = 0.15  # m: a control head's refit takes an expert's labels within it

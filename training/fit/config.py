@@ -12,7 +12,6 @@ from marxbot_mj.episode.rules import EXPERTS
 from training.net.config import ModelConfig, _positive_int
 
 LOSSES = ("mse", "smooth_l1", "asinh")  # asinh: training.fit.targets.asinh_loss
-NEAR_GOAL_RADIUS = 0.10  # m: TrainConfig.near_goal_weight's states, where the approach is set
 DEVICES = ("auto", "cpu", "cuda")
 # The expert's clamped label (what DAgger relabels), the command sent to the motors (the same for
 # the expert's own clean runs), or the law's raw output before the clamp.
@@ -86,8 +85,9 @@ class TrainConfig:
     near_goal_weight: float = field(
         default=1.0,
         metadata={"help": "weigh the command's MSE this many times at states within "
-                  "10 cm of the goal (NEAR_GOAL_RADIUS), where the turns that bring a run onto "
-                  "the goal's axis are asked for (1: every state alike, as the paper)"},
+                  "10 cm of the goal (constants.NEAR_GOAL_WEIGHT_RADIUS), where the turns that "
+                  "bring a run onto the goal's axis are asked for (1: every state alike, as the "
+                  "paper)"},
     )  # fmt: skip
     control_epochs: int = field(
         default=30,  # the oracle's MLP: 10 epochs dock 63 %, 30 dock 91 % (docs/results/README.md)

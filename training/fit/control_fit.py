@@ -16,13 +16,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from marxbot_mj.world.constants import NEAR_GOAL_RELABEL_RADIUS as RELABEL_RADIUS
 from training.net.scan_net import robot_frame
 
 BATCH_SIZE = 256
 LR = 1e-3
 # m from the goal: our experts' near-goal law hands over at 12 cm (docking.NearGoalConfig), so
 # beyond this every one of them commands the same far law
-RELABEL_RADIUS = 0.15
 
 
 def mlp_forward(layers: Sequence[nn.Linear], x: torch.Tensor) -> torch.Tensor:

@@ -13,7 +13,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from training.fit.config import NEAR_GOAL_RADIUS, TrainConfig
+from marxbot_mj.world.constants import NEAR_GOAL_WEIGHT_RADIUS
+from training.fit.config import TrainConfig
 from training.fit.targets import TargetScale, asinh_loss
 
 
@@ -57,8 +58,8 @@ def with_sample_weights(
 
 
 def near_goal_weights(position_error: np.ndarray, weight: float) -> torch.Tensor:
-    """(N, 1): `weight` at states within NEAR_GOAL_RADIUS of the goal, 1 elsewhere."""
-    near = torch.from_numpy(np.asarray(position_error) < NEAR_GOAL_RADIUS)
+    """(N, 1): `weight` at states within NEAR_GOAL_WEIGHT_RADIUS of the goal, 1 elsewhere."""
+    near = torch.from_numpy(np.asarray(position_error) < NEAR_GOAL_WEIGHT_RADIUS)
     return torch.where(near, weight, 1.0).to(torch.float32)[:, None]
 
 

@@ -6,12 +6,12 @@ paper's (docs/PAPER.md, "Networks") unless marked ours.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+import importlib
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from marxbot_mj.episode import tasks
 
-ARCHS = ("baseline", "maxpool")
 GOAL_JOINS = ("fc1", "every", "pose")  # training.net.scan_net.ScanNet: where the goal joins
 SCAN_INPUTS = (
     "distance",
@@ -35,6 +35,54 @@ def differing_keys(stored: dict, asked: dict, prefix: str = "") -> list[str]:
 def _positive_int(name: str, value: object) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+
+ARCHS = ("baseline", "maxpool")  # the built-in architectures, registered below
+
+
+@dataclass(frozen=True)
+class Architecture:
+    """A policy family: its config class and its model class, registered by name (as LeRobot's
+    policy configs are). The model class is named by its import path ("module:Class") and
+    imported only when a model is built, so that configs import no torch."""
+
+    name: str
+    help: str
+    model: str  # "package.module:Class"; its __init__ takes the config
+    config: type = field(default=None)  # type: ignore[assignment]  # ModelConfig or a subclass
+
+    def model_class(self) -> type:
+        module, _, name = self.model.partition(":")
+        return getattr(importlib.import_module(module), name)
+
+
+_ARCHITECTURES: dict[str, Architecture] = {}
+
+
+def register_architecture(entry: Architecture) -> Architecture:
+    if entry.name in _ARCHITECTURES:
+        raise ValueError(f"an architecture named {entry.name!r} is registered already")
+    if entry.config is None:
+        entry = replace(entry, config=ModelConfig)
+    if not (isinstance(entry.config, type) and issubclass(entry.config, ModelConfig)):
+        raise ValueError(f"{entry.name}: its config must be ModelConfig or a subclass")
+    _ARCHITECTURES[entry.name] = entry
+    return entry
+
+
+def unregister_architecture(name: str) -> None:
+    architecture(name)
+    del _ARCHITECTURES[name]
+
+
+def architecture(name: str) -> Architecture:
+    if name not in _ARCHITECTURES:
+        raise ValueError(f"unknown arch {name!r}; choose one of {', '.join(_ARCHITECTURES)}")
+    return _ARCHITECTURES[name]
+
+
+def architectures() -> tuple[str, ...]:
+    return tuple(_ARCHITECTURES)
 
 
 @dataclass(frozen=True)
@@ -84,8 +132,7 @@ class ModelConfig:
     )  # fmt: skip
 
     def __post_init__(self) -> None:
-        if self.arch not in ARCHS:
-            raise ValueError(f"unknown arch {self.arch!r}; choose one of {ARCHS}")
+        architecture(self.arch)  # refuses an unknown one, naming the choices
         if (
             isinstance(self.dropout, bool)
             or not isinstance(self.dropout, int | float)
@@ -154,10 +201,25 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """The config `data` describes, of its architecture's config class."""
+        kind = architecture(data.get("arch", "baseline")).config
+        if kind is not cls and issubclass(kind, cls):
+            return kind.from_dict(data)
         unknown = set(data) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"unknown model config keys {sorted(unknown)}")
         return cls(**data)
+
+
+for _name, _help in zip(
+    ARCHS,
+    (
+        "the paper's baseline: three circular convolutions, fc 128, fc 128",
+        "the paper's network with max pooling after the second convolution",
+    ),
+    strict=True,
+):
+    register_architecture(Architecture(_name, _help, "training.net.scan_net:ScanNet"))
 
 
 def check_network_fits_task(goal_conditioned: bool, task: str | None, where: str) -> None:

@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from training.net.config import ModelConfig
+from training.net.config import ModelConfig, architecture
 from training.net.cpu_conv import fast_features, plan
 
 SCAN_CHANNELS = 4  # R, G, B, distance (docs/PAPER.md, "Networks")
@@ -238,8 +238,9 @@ def total_stride(config: ModelConfig) -> int:
     return stride * (pool[2] if pool else 1)
 
 
-def build_model(config: ModelConfig) -> ScanNet:
-    return ScanNet(config)
+def build_model(config: ModelConfig) -> nn.Module:
+    """The model of `config`'s architecture (`net.config.architecture`), untrained."""
+    return architecture(config.arch).model_class()(config)
 
 
 def parameter_count(model: nn.Module) -> int:

@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from training.fit.config import NEAR_GOAL_RADIUS
+from marxbot_mj.world.constants import NEAR_GOAL_WEIGHT_RADIUS
 from training.fit.control_fit import fitted_labels
 from training.net.checkpoint import FILE_NAME, load_checkpoint, save_checkpoint
 from training.net.config import ModelConfig
@@ -212,7 +212,7 @@ def _colour_and_weight(model: ModelConfig, train: dict) -> list[str]:
     if train.get("near_goal_weight", 1) != 1:
         lines.append(
             f"* Near-goal weight: the command's MSE counts {train['near_goal_weight']:g}x within "
-            f"{NEAR_GOAL_RADIUS * 100:g} cm of the goal (`--near-goal-weight`)."
+            f"{NEAR_GOAL_WEIGHT_RADIUS * 100:g} cm of the goal (`--near-goal-weight`)."
         )
     return lines
 

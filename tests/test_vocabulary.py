@@ -1,0 +1,44 @@
+"""One vocabulary: the radii "near the goal" and the robot's constants have one definition each
+(`world.constants`), and what restates them elsewhere is tied to it here."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from marxbot_mj.expert.config import ExpertConfig
+from marxbot_mj.expert.near_goal import NearGoalConfig
+from marxbot_mj.world import constants as C
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_the_expert_reads_the_robot_s_constants():
+    config = ExpertConfig()
+    assert (config.v_max, config.max_wheel_speed) == (C.MAX_WHEEL_SPEED, C.MAX_WHEEL_SPEED)
+    assert (config.axle, config.strip_half_width) == (C.AXLE, C.ROBOT_RADIUS)
+    # Written 0.3898 in the expert (the datasets record it), the goal's x to the last bit.
+    assert config.strip_x == (0.0, pytest.approx(C.FIXED_GOAL[0], abs=1e-15))
+
+
+def test_the_near_goal_radii_nest():
+    law = NearGoalConfig()
+    assert C.NEAR_GOAL_START_RADIUS < C.NEAR_GOAL_WEIGHT_RADIUS < C.NEAR_GOAL_RELABEL_RADIUS
+    assert law.radius_in < law.radius_out < C.NEAR_GOAL_RELABEL_RADIUS
+
+
+def test_no_module_defines_a_near_goal_radius_of_its_own():
+    found = []
+    for top in ("marxbot_mj", "training", "marxbot_cli", "tools"):
+        for path in (ROOT / top).rglob("*.py"):
+            if path.name == "constants.py":
+                continue
+            for node in ast.parse(path.read_text()).body:
+                targets = node.targets if isinstance(node, ast.Assign) else []
+                for target in targets:
+                    name = getattr(target, "id", "")
+                    if "NEAR_GOAL" in name or "RELABEL" in name:
+                        found.append(f"{path.relative_to(ROOT)}: {name}")
+    assert found == []

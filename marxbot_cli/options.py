@@ -3,8 +3,9 @@
 Every field of a config becomes `--field-name` (a nested dataclass's fields join its parent's),
 with the field's type, default and choices, and the help text of its metadata (required: a
 field without one is a bug, and the CLI tests build every command's parser). Values are checked
-by the dataclass itself (`__post_init__`), so the CLI and the Python API refuse the same things
-with the same message. Metadata keys: `help` (str), `choices` (sequence), `positional` (bool).
+by the dataclass itself (`marxbot_mj.fields.validate`), so the CLI and the Python API refuse the
+same things with the same message. Metadata keys: those of `marxbot_mj.fields`, and
+`positional` (bool).
 
 Why our own adapter and not tyro or jsonargparse: 100 lines on argparse keep the flag names the
 project already documents (`--runs`, `--station`, `--no-figures`), add nothing to install, and
@@ -16,10 +17,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import types
 import typing
 from pathlib import Path
 from typing import Any
+
+from marxbot_mj.fields import choices, scalar_type
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -34,14 +36,6 @@ class HelpFormatter(argparse.HelpFormatter):
 
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
-
-
-def _scalar(kind: Any) -> tuple[Any, bool]:
-    """The scalar type of an annotation and whether None is allowed (`int | None`)."""
-    if isinstance(kind, types.UnionType) or typing.get_origin(kind) is typing.Union:
-        args = [a for a in typing.get_args(kind) if a is not type(None)]
-        return args[0], len(args) < len(typing.get_args(kind))
-    return kind, False
 
 
 def _tuple_of(kind: Any) -> tuple[Any, int] | None:
@@ -64,13 +58,32 @@ def _parser_of(kind: Any, name: str):
     return parse
 
 
+# `--help` sections by a field's metadata 'group', listed after the common options.
+GROUPS = {
+    "recipe": "the recipe's settings (each defaults to the --recipe's value)",
+    "pose": "Task 2's pose network (--goal-conditioned --goal-join pose) only",
+}
+
+
+def _section(parser: argparse.ArgumentParser, group: str | None):
+    """The argument group a field of `group` is listed under (the parser itself: common)."""
+    if group is None or group == "common":
+        return parser
+    titles = {g.title: g for g in parser._action_groups}
+    for title in GROUPS.values():  # all at once, in GROUPS' order (empty ones are not shown)
+        if title not in titles:
+            titles[title] = parser.add_argument_group(title)
+    return titles[GROUPS[group]]
+
+
 def add_options(parser: argparse.ArgumentParser, cls: type, exclude: tuple[str, ...] = ()) -> None:
-    """Add an option for every field of dataclass `cls` (recursively) but those in `exclude`."""
+    """Add an option for every field of dataclass `cls` (recursively) but those in `exclude`,
+    each in the `--help` section its metadata 'group' names."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         if f.name in exclude:
             continue
-        kind, optional = _scalar(hints[f.name])
+        kind, optional = scalar_type(hints[f.name])
         if dataclasses.is_dataclass(kind):
             add_options(parser, kind, exclude)
             continue
@@ -78,8 +91,9 @@ def add_options(parser: argparse.ArgumentParser, cls: type, exclude: tuple[str, 
             raise TypeError(f"{cls.__name__}.{f.name} has no help text (field metadata 'help')")
         default = _default(f)
         options: dict[str, Any] = {"help": f.metadata["help"].replace("%", "%%")}
-        if "choices" in f.metadata:
-            options["choices"] = list(f.metadata["choices"])
+        allowed = choices(f.metadata)
+        if allowed is not None:
+            options["choices"] = list(allowed)
         if kind is bool:
             options["action"] = argparse.BooleanOptionalAction
         elif (shape := _tuple_of(kind)) is not None:
@@ -88,17 +102,18 @@ def add_options(parser: argparse.ArgumentParser, cls: type, exclude: tuple[str, 
         else:
             options["type"] = _parser_of(kind, f.name)
             options["metavar"] = f.name.upper()
-            if "choices" in f.metadata:
-                options["metavar"] = "{" + ",".join(map(str, f.metadata["choices"])) + "}"
+            if allowed is not None:
+                options["metavar"] = "{" + ",".join(map(str, allowed)) + "}"
+        section = _section(parser, f.metadata.get("group"))
         if f.metadata.get("positional"):
             if default is not dataclasses.MISSING or optional:
                 options["nargs"] = "?"
                 options["default"] = None if default is dataclasses.MISSING else default
-            parser.add_argument(f.name, **options)
+            section.add_argument(f.name, **options)
         elif default is dataclasses.MISSING:
-            parser.add_argument(_flag(f.name), dest=f.name, required=True, **options)
+            section.add_argument(_flag(f.name), dest=f.name, required=True, **options)
         else:
-            parser.add_argument(_flag(f.name), dest=f.name, default=default, **options)
+            section.add_argument(_flag(f.name), dest=f.name, default=default, **options)
 
 
 def _default(f: dataclasses.Field) -> Any:
@@ -118,7 +133,7 @@ def build(cls: type, args: argparse.Namespace, **fixed: Any) -> Any:
         if f.name in fixed:
             values[f.name] = fixed[f.name]
             continue
-        kind, _ = _scalar(hints[f.name])
+        kind, _ = scalar_type(hints[f.name])
         if dataclasses.is_dataclass(kind):
             values[f.name] = build(kind, args)
         elif hasattr(args, f.name):
@@ -148,7 +163,7 @@ def flags_of(instance: Any, *, keep: tuple[str, ...] = ()) -> list[str]:
     out: list[str] = []
     hints = typing.get_type_hints(type(instance))
     for f in dataclasses.fields(instance):
-        value, kind = getattr(instance, f.name), _scalar(hints[f.name])[0]
+        value, kind = getattr(instance, f.name), scalar_type(hints[f.name])[0]
         if dataclasses.is_dataclass(kind):
             out += flags_of(value, keep=keep)
             continue

@@ -105,7 +105,7 @@ def test_registries_refuse_what_they_cannot_serve(registered, tmp_path):
     (tmp_path / "moved.xml").write_text(moved)
     with pytest.raises(ValueError, match="another shape"):
         stations.register(stations.Station("moved", "", "", mjcf=str(tmp_path / "moved.xml")))
-    with pytest.raises(ValueError, match="unknown arch 'wide'; choose one of .*tiny"):
+    with pytest.raises(ValueError, match="unknown arch 'wide': choose one of .*tiny"):
         architecture("wide")
 
 

@@ -13,8 +13,7 @@ from training.net import scan_net as models
 from training.net.config import NETWORKS, ModelConfig
 from training.net.scan_net import build_model, parameter_count, training_flops
 
-# The presets and the goal joining every fully connected layer.
-CONFIGS = {**NETWORKS, "task2@every": ModelConfig("maxpool", 0.5, True, goal_join="every")}
+CONFIGS = NETWORKS  # the presets' networks
 
 
 def _scan(batch: int, seed: int = 0) -> torch.Tensor:
@@ -34,7 +33,6 @@ def _scan(batch: int, seed: int = 0) -> torch.Tensor:
         ("maxpool", 263_530),
         ("maxpool+dropout", 263_530),
         ("task2", 264_042),
-        ("task2@every", 264_042 + 4 * 128 + 4 * 2),
         # fc3 -> a 4-number pose (128 x 4 + 4), then the control MLP 8 -> 256 -> 256 -> 128 -> 2
         ("task2@pose", 263_530 - 258 + 516 + 2304 + 65_792 + 32_896 + 258),
     ],
@@ -199,7 +197,7 @@ def test_cpu_path_runs_under_inference_mode(chunk, monkeypatch):
         torch.testing.assert_close(fast(_scan(130)), reference(_scan(130)), rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("name", ["baseline", "task2", "task2@every"])
+@pytest.mark.parametrize("name", ["baseline", "task2", "task2@pose"])
 def test_flop_count_agrees_with_torch_flop_counter(name):
     config = CONFIGS[name]
     model = build_model(config)

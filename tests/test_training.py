@@ -58,6 +58,14 @@ def _config(**changes) -> TrainConfig:
     return TrainConfig(**{**small, **changes})
 
 
+def _reads_schema_1(config: TrainConfig, *left_out: str) -> bool:
+    """A config written in schema 1 (no 'schema', fields at their defaults left out: `left_out`
+    and the model's newer ones) reads back as `config`."""
+    old = {k: v for k, v in config.to_dict().items() if k not in (*left_out, "schema")}
+    model = {k: v for k, v in old["model"].items() if k not in ("schema", "estimate_turns")}
+    return TrainConfig.from_dict({**old, "model": model}) == config
+
+
 def test_splits_hold_inputs_and_targets(dataset):
     splits = load_splits(dataset, goal=False)
     assert {k: len(v) for k, v in splits.items()} == {"train": 224, "validation": 48, "test": 48}
@@ -123,6 +131,10 @@ def test_training_learns_and_writes_its_run_folder(tmp_path, dataset):
         "dropout": 0.0,
         "goal_conditioned": False,
         "goal_join": "fc1",
+        "scan_input": "distance",
+        "colour_from": 0.0,
+        "estimate_turns": 1,
+        "schema": 2,
     }
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["splits"]) == {"train", "validation", "test"}
@@ -141,7 +153,7 @@ def test_the_pose_network_learns_where_the_station_is(tmp_path):
     ring = write_synthetic_dataset(tmp_path / "ring", runs=60, steps_per_run=16, task="ring_goal")
     model = ModelConfig("maxpool", goal_conditioned=True, goal_join="pose")
     config = _config(model=model, max_epochs=6, lr=3e-3)
-    assert config.to_dict()["pose_weight"] == 100.0 and "pose_weight" not in _config().to_dict()
+    assert config.to_dict()["pose_weight"] == 100.0 and _reads_schema_1(_config(), "pose_weight")
     path = train(config, ring.path, tmp_path / "run", progress=False, log=lambda _: None)
     history = load_checkpoint(path).info["history"]
     errors = [h["val_station_position_error_m"] for h in history]
@@ -167,8 +179,8 @@ def test_the_pose_network_learns_where_the_station_is(tmp_path):
     assert again(control_epochs=2, control_expert="recorded")["expert"] == "recorded"
     with pytest.raises(ValueError, match="control_expert"):
         _config(control_expert="oracle")
-    written_before = _config(model=model).to_dict()
-    del written_before["control_expert"]
+    written_before = _config(model=model).to_dict()  # in schema 1, before the option
+    del written_before["control_expert"], written_before["schema"]
     assert TrainConfig.from_dict(written_before).control_expert == "recorded"  # what it did then
     loaded = load_model(load_checkpoint(path))  # outputs wheel speeds, as every checkpoint's
     scan, goal, _ = next(val.batches(8))
@@ -185,7 +197,7 @@ def test_a_pose_network_learns_the_station_from_turned_scans(tmp_path, monkeypat
     ring = write_synthetic_dataset(tmp_path / "ring", runs=60, steps_per_run=16, task="ring_goal")
     model = ModelConfig("maxpool", goal_conditioned=True, goal_join="pose")
     config = _config(model=model, max_epochs=6, lr=3e-3, turn_scans=True, control_epochs=1)
-    assert "turn_scans" not in _config(model=model).to_dict()  # as written before the option
+    assert _reads_schema_1(_config(model=model), "turn_scans")
     seen, plain = [], ScanNet.training_output
 
     def spy(self, scan, goal, turns=None):
@@ -386,7 +398,7 @@ def test_near_goal_weighting_weighs_each_samples_command_error(tmp_path, dataset
     assert torch.allclose(got, expected)  # the pose estimate's error is not weighed
     near = near_goal_weights(np.array([0.05, 0.0999, 0.1, 0.3]), 4.0)
     assert near.ravel().tolist() == [4.0, 4.0, 1.0, 1.0] and near.dtype == torch.float32
-    assert "near_goal_weight" not in _config().to_dict()  # configs as written before it
+    assert _reads_schema_1(_config(), "near_goal_weight")
     config = _config(near_goal_weight=4.0, max_epochs=2)
     assert TrainConfig.from_dict(config.to_dict()) == config
     quiet = {"progress": False, "log": lambda _: None}
@@ -520,7 +532,7 @@ def test_our_recipe_trains_in_a_standardised_scale_and_saves_wheel_speeds(tmp_pa
 
 def test_a_target_scale_folds_and_unfolds_exactly():
     target = torch.rand(500, 2) * 0.6 - 0.3
-    for kind in ("none", "wheels", "velocities"):
+    for kind in ("none", "velocities"):
         scale = TargetScale(kind, target)
         torch.testing.assert_close(scale.to_wheels(scale.to_z(target)), target)
         if kind != "none":
@@ -598,28 +610,19 @@ def test_training_on_several_datasets_aggregates_them(tmp_path, dataset):
     assert len(load_checkpoint(path).info["dataset"]["paths"]) == 2
 
 
-def test_the_asinh_loss_weighs_small_commands_near_the_goal():
-    from training.fit.targets import asinh_loss
-
-    loss = asinh_loss(TargetScale("none"))
-    stop = torch.zeros(1, 2)
-    creep = torch.full((1, 2), 0.002)  # 2 mm/s forward, where the expert stops
-    cruise, faster = torch.full((1, 2), 0.25), torch.full((1, 2), 0.29)  # a 4 cm/s error
-    assert float(loss(stop, stop)) == 0.0
-    small, large = float(loss(creep, stop)), float(loss(faster, cruise))
-    mse_small = float(torch.nn.functional.mse_loss(creep, stop))
-    mse_large = float(torch.nn.functional.mse_loss(faster, cruise))
-    assert mse_large / mse_small == pytest.approx(400)
-    assert small > large  # the creep now counts more, not 400 times less
-
-
-def test_training_with_the_asinh_loss(tmp_path, dataset):
-    config = TrainConfig(model=ModelConfig("baseline"), batch_size=32, max_epochs=2, loss="asinh")
-    path = train(config, dataset.path, tmp_path / "run", progress=False, log=lambda _: None)
-    history = load_checkpoint(path).info["history"]
-    assert history[-1]["val_loss"] < history[0]["val_loss"] and math.isfinite(
-        history[-1]["val_loss"]
-    )
+@pytest.mark.parametrize(
+    "option, value, replacement",
+    [
+        ("loss", "asinh", "--loss mse"),
+        ("normalise", "wheels", "--normalise velocities"),
+        ("target", "applied_command", "--target expert_command_clamped"),
+    ],
+)
+def test_removed_option_values_are_refused_naming_what_replaced_them(option, value, replacement):
+    with pytest.raises(ValueError, match=f"{option} '{value}' was removed: .*{replacement}"):
+        TrainConfig(**{option: value})
+    with pytest.raises(ValueError, match="goal_join 'every' was removed: .*--goal-join fc1"):
+        ModelConfig("maxpool", goal_conditioned=True, goal_join="every")
 
 
 def test_oracle_sees_the_goal_and_the_station_in_the_robot_frame(tmp_path):

@@ -27,9 +27,9 @@ import numpy as np
 from marxbot_mj.episode import tasks
 from marxbot_mj.expert import registry as experts
 from marxbot_mj.expert.config import ExpertConfig
+from marxbot_mj.fields import validate
 from marxbot_mj.world import constants as C
 from marxbot_mj.world import stations
-from marxbot_mj.world.stations import check_station
 
 TASKS = tasks.names()  # the built-in tasks (the registry may hold more: `tasks.names()`)
 EXPERTS = experts.names()
@@ -46,18 +46,6 @@ def expert_config(name: str, task: str) -> ExpertConfig:
     return experts.get(name).config(docking=tasks.get(task).docking)
 
 
-def _fraction(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 1:
-        raise ValueError(f"{name} must be a number in [0, 1), got {value!r}")
-    return float(value)
-
-
-def _count(name: str, value: object, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
-
-
 @dataclass(frozen=True)
 class EpisodeConfig:
     """What happens in an episode. Defaults are the paper's, except where marked ours."""
@@ -67,33 +55,41 @@ class EpisodeConfig:
         metadata={
             "help": "fixed_goal: dock at the station (Task 1); ring_goal: reach a goal "
             "drawn in the ring around it (Task 2)",
-            "choices": TASKS,
+            "choices": tasks.names,
         },
     )
     station: str = field(
         default="mono",
         metadata={
             "help": "the station's colouring: one colour, or red/green/yellow parts",
-            "choices": stations.names(),
+            "choices": stations.names,
         },
     )
     max_steps: int = field(
-        default=C.EPISODE_STEPS, metadata={"help": "control steps of 0.1 s before a run ends"}
+        default=C.EPISODE_STEPS,
+        metadata={"help": "control steps of 0.1 s before a run ends", "low": 1},
     )
     steps_after_goal: int = field(
         default=C.STEPS_AFTER_GOAL,
-        metadata={"help": "commands given after the step at which the goal is reached"},
+        metadata={"help": "commands given after the step at which the goal is reached", "low": 0},
     )
     wheel_noise: float = field(
         default=0.0,
         metadata={
-            "help": "multiplicative uniform noise on each wheel command, e.g. 0.02 (Enki's +-2 %)"
+            "help": "multiplicative uniform noise on each wheel command, e.g. 0.02 (Enki's +-2 %)",
+            "low": 0,
+            "below": 1,
+            "what": "a number",
         },
     )
     scan_noise: float = field(
         default=0.0,
         metadata={
-            "help": "standard deviation (m) of Gaussian noise on the distance of each ray that hits"
+            "help": "standard deviation (m) of Gaussian noise on the distance of each ray "
+            "that hits",
+            "low": 0,
+            "below": 1,
+            "what": "a standard deviation (m)",
         },
     )
     colour_range: float = field(
@@ -101,7 +97,9 @@ class EpisodeConfig:
         metadata={"help": "distance (m) within which the scanner reports the colour of what it "
                   "hits; beyond its 1.5 m range a hit reads 1.5 m with its colour, as the "
                   "paper's Enki scanner did (inf, the default: measured better for learning "
-                  "than a blank scan and a search; docs/EXPERT.md); 1.5: nothing beyond"},
+                  "than a blank scan and a search; docs/EXPERT.md); 1.5: nothing beyond",
+                  "low": C.SCAN_RANGE, "finite": False,
+                  "what": "a distance (m; inf: any)"},
     )  # fmt: skip
     expert: str = field(
         default=DEFAULT_EXPERT,
@@ -112,32 +110,12 @@ class EpisodeConfig:
             "afresh every step ('replanning', for learners on Task 2), that without the "
             "back-off and barely steering to the goal's axis near it ('aligning', for a "
             "learner's control head): docs/EXPERT.md",
-            "choices": EXPERTS,
+            "choices": experts.names,
         },
     )
 
     def __post_init__(self) -> None:
-        tasks.get(self.task)  # refuses an unknown task, naming the choices
-        check_station(self.station)
-        _count("max_steps", self.max_steps, 1)
-        _count("steps_after_goal", self.steps_after_goal, 0)
-        object.__setattr__(self, "wheel_noise", _fraction("wheel_noise", self.wheel_noise))
-        noise = self.scan_noise
-        if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0 <= noise < 1:
-            raise ValueError(f"scan_noise must be a standard deviation in [0, 1) m, got {noise!r}")
-        object.__setattr__(self, "scan_noise", float(noise))
-        reach = self.colour_range
-        if (
-            isinstance(reach, bool)
-            or not isinstance(reach, int | float)
-            or not reach >= C.SCAN_RANGE
-        ):
-            raise ValueError(
-                f"colour_range must be a distance >= the {C.SCAN_RANGE} m range (inf: any), "
-                f"got {reach!r}"
-            )
-        object.__setattr__(self, "colour_range", float(reach))
-        experts.get(self.expert)
+        validate(self)
 
     @property
     def expert_config(self) -> ExpertConfig:

@@ -17,6 +17,7 @@ import numpy as np
 
 from marxbot_mj.episode import tasks
 from marxbot_mj.episode.rules import EpisodeConfig
+from marxbot_mj.fields import validate
 from marxbot_mj.world import constants as C
 from marxbot_mj.world.geometry import wrap_angle
 from marxbot_mj.world.stations import BOXES, station_distance
@@ -141,11 +142,6 @@ def run_ids(seed: int, runs: int) -> np.ndarray:
 DEFAULT_RUNS = 2000  # paper
 
 
-def _non_negative_int(name: str, value: object) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
-
-
 @dataclass(frozen=True)
 class GenerateConfig:
     """A dataset of runs: the episode they play, how many, from which starts, with which seed."""
@@ -154,16 +150,19 @@ class GenerateConfig:
     runs: int | None = field(
         default=None,
         metadata={"help": f"runs to simulate; default {DEFAULT_RUNS} (the paper's), or the "
-                  "size of a demo set"},
+                  "size of a demo set", "low": 1, "what": "a positive integer"},
     )  # fmt: skip
     seed: int = field(
-        default=0, metadata={"help": "one seed for the whole dataset: it is reproduced bit for bit"}
-    )
+        default=0,
+        metadata={"help": "one seed for the whole dataset: it is reproduced bit for bit",
+                  "low": 0, "what": "a non-negative integer"},
+    )  # fmt: skip
     initial_poses: str = field(
         default="uniform",
         metadata={"help": "uniform over the 1.8 m disc round the goal; near-goal: within 6 cm "
                   "of it, heading within 30 degrees of its (ours: where learners miss); or one "
-                  "of the paper's demo sets", "choices": INITIAL_POSES},
+                  "of the paper's demo sets", "choices": INITIAL_POSES,
+                  "what": "initial poses"},
     )  # fmt: skip
     goal: tuple[float, float, float] | None = field(
         default=None,
@@ -177,10 +176,8 @@ class GenerateConfig:
         if self.runs is None:
             runs = len(DEMO_POSES.get(self.initial_poses, ())) or DEFAULT_RUNS
             object.__setattr__(self, "runs", runs)
-        if isinstance(self.runs, bool) or not isinstance(self.runs, int) or self.runs < 1:
-            raise ValueError(f"runs must be a positive integer, got {self.runs!r}")
+        validate(self)
         check_initial_poses(self.initial_poses, self.runs)
-        _non_negative_int("seed", self.seed)
         if self.goal is not None:
             object.__setattr__(self, "goal", tuple(check_goal(self.episode.task, self.goal)))
 

@@ -15,17 +15,12 @@ import torch.nn.functional as F
 
 from marxbot_mj.world.constants import NEAR_GOAL_WEIGHT_RADIUS
 from training.fit.config import TrainConfig
-from training.fit.targets import TargetScale, asinh_loss
 
 
-def loss_function(
-    name: str, scale: TargetScale | None = None
-) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-    """The loss `name` on predictions and targets in `scale` (default: wheel speeds, m/s)."""
+def loss_function(name: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """The loss `name` on predictions and targets (in whatever scale both are given)."""
     # Smooth L1 with torch's default beta = 1 m/s, as the original; for wheel speeds of at most
     # 0.3 m/s it is half the MSE, so its loss values are not comparable to MSE runs'.
-    if name == "asinh":
-        return asinh_loss(scale or TargetScale("none"))
     return {"mse": F.mse_loss, "smooth_l1": F.smooth_l1_loss}[name]
 
 

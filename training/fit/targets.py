@@ -2,8 +2,8 @@
 
 A loss on the two wheel speeds weighs the angular velocity very little: with L = 0.15 m,
 MSE(l, r) = 2 MSE(v) + (L²/2) MSE(omega), so an error of 1 rad/s costs as much as one of 0.075
-m/s. Standardising the targets — as (v, omega) or per wheel, with the training split's mean and
-spread — gives both halves their weight. The network is trained to output the standardised
+m/s. Standardising the targets as (v, omega), with the training split's mean and spread, gives
+both halves their weight. The network is trained to output the standardised
 targets and, when saved for use, the inverse map is folded into its last layer, so every
 checkpoint's network outputs wheel speeds (m/s) whatever it was trained in.
 """
@@ -14,30 +14,12 @@ import torch
 
 from marxbot_mj.world.constants import AXLE
 
-NORMALISATIONS = ("none", "wheels", "velocities")
-# Scales of the asinh loss: below them a command's error counts in full, above them it counts
-# less and less (logarithmically): the expert's last millimetres are driven at a few mm/s.
-ASINH_SCALE = (0.005, 0.05)  # m/s of v, rad/s of omega
-
-
-def asinh_loss(scale: TargetScale):
-    """A loss on predictions and targets in `scale`: the MSE of asinh(v / 5 mm/s) and
-    asinh(omega / 0.05 rad/s), so a 2 mm/s error as the robot stops weighs more than a 4 cm/s
-    one while it drives (7 times, where the MSE of v weighs it 400 times less)."""
-    to_velocities = torch.tensor([[0.5, 0.5], [-1 / AXLE, 1 / AXLE]], dtype=torch.float64)
-    s = torch.tensor(ASINH_SCALE, dtype=torch.float64)
-
-    def loss(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        a, scales = to_velocities.to(prediction), s.to(prediction)
-        compress = [torch.asinh(scale.to_wheels(x) @ a.T / scales) for x in (prediction, target)]
-        return torch.nn.functional.mse_loss(*compress)
-
-    return loss
+NORMALISATIONS = ("none", "velocities")
 
 
 class TargetScale:
-    """z = (t A^T - mean) / std for wheel speeds t (N, 2); A maps (l, r) to (v, omega) for
-    'velocities', is the identity for 'wheels'; 'none' leaves t as it is."""
+    """z = (t A^T - mean) / std for wheel speeds t (N, 2), where A maps (l, r) to (v, omega)
+    ('velocities'); 'none' leaves t as it is."""
 
     def __init__(self, kind: str, target: torch.Tensor | None = None, *, state: dict | None = None):
         if kind not in NORMALISATIONS:

@@ -292,7 +292,7 @@ def train(
         info = _run_info(config, dirs, datasets, identity, splits, scale, init_from, model)
         config_text = {**info, "format": RUN_FORMAT, "data_dir": [str(d) for d in dirs]}
         (out / "config.json").write_text(json.dumps(config_text, indent=2))
-        loss_fn = loss_function(config.loss, scale)
+        loss_fn = loss_function(config.loss)
         train_data = splits["train"].to(device)
         val_data = splits["validation"].to(device)
         z_train, train_loss_fn = _training_targets(config, splits, train_data, scale, loss_fn)

@@ -11,12 +11,30 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from marxbot_mj.episode import tasks
+from marxbot_mj.fields import validate
+from marxbot_mj.world import constants as C
 
-GOAL_JOINS = ("fc1", "every", "pose")  # training.net.scan_net.ScanNet: where the goal joins
+GOAL_JOINS = ("fc1", "pose")  # training.net.scan_net.ScanNet: where the goal joins
 SCAN_INPUTS = (
     "distance",
     "inverse",
 )  # training.net.scan_net.ScanNet: the range channel's transform
+
+
+# The layout of stored configs (a checkpoint's, a run folder's config.json, dagger.json):
+# 1 left out fields at their defaults and fields newer than the file; 2 writes every field.
+SCHEMA = 2
+
+
+def read_schema(data: dict[str, Any], what: str) -> int:
+    """Pop and check the schema of a stored config dict, in place (none written: 1)."""
+    schema = data.pop("schema", 1)
+    if schema not in (1, SCHEMA):
+        raise ValueError(
+            f"this {what} config was written in schema {schema!r}, by another version of "
+            f"marxbot-mj (this one reads 1 and {SCHEMA}): use that version, or retrain"
+        )
+    return schema
 
 
 def differing_keys(stored: dict, asked: dict, prefix: str = "") -> list[str]:
@@ -30,11 +48,6 @@ def differing_keys(stored: dict, asked: dict, prefix: str = "") -> list[str]:
         elif a != b:
             found.append(prefix + key)
     return found
-
-
-def _positive_int(name: str, value: object) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 ARCHS = ("baseline", "maxpool")  # the built-in architectures, registered below
@@ -77,12 +90,15 @@ def unregister_architecture(name: str) -> None:
 
 def architecture(name: str) -> Architecture:
     if name not in _ARCHITECTURES:
-        raise ValueError(f"unknown arch {name!r}; choose one of {', '.join(_ARCHITECTURES)}")
+        raise ValueError(f"unknown arch {name!r}: choose one of {', '.join(_ARCHITECTURES)}")
     return _ARCHITECTURES[name]
 
 
 def architectures() -> tuple[str, ...]:
     return tuple(_ARCHITECTURES)
+
+
+_TURNS = "a whole divisor of the 180 rays (1, 2, 3, 4, 5, 6, 9, 10, 12, ...), so the turns are even"
 
 
 @dataclass(frozen=True)
@@ -92,22 +108,27 @@ class ModelConfig:
     arch: str = field(
         default="baseline",
         metadata={"help": "the paper's networks: three convolutions, or max pooling after the "
-                  "second", "choices": ARCHS},
+                  "second", "choices": architectures},
     )  # fmt: skip
     dropout: float = field(
-        default=0.0, metadata={"help": "dropout after fc1 and fc2; the paper's '+ dropout': 0.5"}
-    )
+        default=0.0,
+        metadata={"help": "dropout after fc1 and fc2; the paper's '+ dropout': 0.5",
+                  "low": 0, "below": 1, "what": "a probability"},
+    )  # fmt: skip
     goal_conditioned: bool = field(
         default=False,
         metadata={"help": "the goal pose joins fc1's input (Task 2's network)"},
     )
     goal_join: str = field(
         default="fc1",
-        metadata={"help": "where the goal joins a goal-conditioned network: fc1 (the paper), "
-                  "every fully connected layer, or pose (ours): the network estimates the "
-                  "station's pose in the robot frame from the scan (trained against the true "
-                  "one), turns the goal into the robot frame with it, and an MLP maps both to "
-                  "the wheel speeds", "choices": GOAL_JOINS},
+        metadata={"help": "where the goal joins a goal-conditioned network: fc1 (the paper), or "
+                  "pose (ours): the network estimates the station's pose in the robot frame "
+                  "from the scan (trained against the true one), turns the goal into the robot "
+                  "frame with it, and an MLP maps both to the wheel speeds",
+                  "choices": GOAL_JOINS,
+                  "retired": {"every": "it was measured worse than fc1 (docs/results/README.md) "
+                              "and no preset used it; use --goal-join fc1 (the paper's) or "
+                              "pose"}},
     )  # fmt: skip
     scan_input: str = field(
         default="distance",
@@ -121,46 +142,23 @@ class ModelConfig:
                   "fading in over the next half of it (ours: 0.5, full from 0.75 m); nearer, "
                   "the network sees the range alone, whose fine changes place it at the goal, "
                   "where colour edges move a whole ray at a time; 0: colour everywhere (the "
-                  "paper)"},
+                  "paper)", "low": 0, "below": C.SCAN_RANGE,
+                  "what": "a distance (m; the scanner's range; 0: colour everywhere)"},
     )  # fmt: skip
     estimate_turns: int = field(
         default=1,
         metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
                   "when driving, average its estimate over this many copies of the scan turned "
                   "evenly round, each turned back (ours: 4, quarter turns; 1: the scan as it "
-                  "is); their errors differ, so the mean is finer"},
+                  "is); their errors differ, so the mean is finer", "low": 1, "group": "pose",
+                  "what": _TURNS},
     )  # fmt: skip
 
     def __post_init__(self) -> None:
-        architecture(self.arch)  # refuses an unknown one, naming the choices
-        if (
-            isinstance(self.dropout, bool)
-            or not isinstance(self.dropout, int | float)
-            or not 0.0 <= self.dropout < 1.0
-        ):
-            raise ValueError(f"dropout must be a probability in [0, 1), got {self.dropout!r}")
-        if not isinstance(self.goal_conditioned, bool):
-            raise ValueError(f"goal_conditioned must be a bool, got {self.goal_conditioned!r}")
-        if self.goal_join not in GOAL_JOINS:
-            raise ValueError(
-                f"unknown goal_join {self.goal_join!r}; choose one of {', '.join(GOAL_JOINS)}"
-            )
-        if self.scan_input not in SCAN_INPUTS:
-            raise ValueError(
-                f"unknown scan_input {self.scan_input!r}; choose one of {', '.join(SCAN_INPUTS)}"
-            )
-        start = self.colour_from
-        if isinstance(start, bool) or not isinstance(start, int | float) or not 0 <= start < 1.5:
-            raise ValueError(
-                f"colour_from must be a distance in [0, 1.5) m (the scanner's range; 0: colour "
-                f"everywhere), got {start!r}"
-            )
+        validate(self)
         turns = self.estimate_turns
-        if isinstance(turns, bool) or not isinstance(turns, int) or turns < 1 or 180 % turns:
-            raise ValueError(
-                f"estimate_turns must be a whole divisor of the 180 rays (1, 2, 3, 4, 5, 6, 9, "
-                f"10, 12, ...), so the turns are even, got {turns!r}"
-            )
+        if C.SCAN_RAYS % turns:
+            raise ValueError(f"estimate_turns must be {_TURNS}, got {turns!r}")
         if turns > 1 and not self.estimates_pose:
             raise ValueError(
                 "estimate_turns averages the station's estimate, so it needs a network that "
@@ -190,18 +188,16 @@ class ModelConfig:
         return self.goal_conditioned and self.goal_join == "pose"
 
     def to_dict(self) -> dict[str, Any]:
-        data = asdict(self)
-        if self.scan_input == "distance":  # the paper's input: as written before the option
-            del data["scan_input"]
-        if self.estimate_turns == 1:  # as written before the option
-            del data["estimate_turns"]
-        if not self.colour_from:  # as written before the option
-            del data["colour_from"]
-        return data
+        """Every field, and the schema they are written in (`from_dict` reads older ones)."""
+        return {**asdict(self), "schema": SCHEMA}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
-        """The config `data` describes, of its architecture's config class."""
+        """The config `data` describes, of its architecture's config class. A field absent from
+        a config of schema 1 (no 'schema' key: it left out the fields at their defaults) takes
+        its default."""
+        data = dict(data)
+        read_schema(data, "model")
         kind = architecture(data.get("arch", "baseline")).config
         if kind is not cls and issubclass(kind, cls):
             return kind.from_dict(data)

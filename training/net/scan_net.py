@@ -183,9 +183,6 @@ class ScanNet(nn.Module):
         if turns is not None:
             raise ValueError("turns need a network that estimates the station's pose")
         h = self._fc1(self.scan_input(scan), goal)
-        if self.config.goal_join == "every":
-            h = self.dropout(F.relu(self.fc2(torch.cat([h, goal], 1))))
-            return self.fc3(torch.cat([h, goal], 1)), None
         return self.fc3(self.dropout(F.relu(self.fc2(h)))), None
 
     def estimate(self, scan: torch.Tensor, turns: torch.Tensor | None = None) -> torch.Tensor:
@@ -275,7 +272,7 @@ def goal_columns(config: ModelConfig) -> tuple[int, int, int]:
     """Goal inputs of fc1, fc2, fc3."""
     if not config.goal_conditioned or config.estimates_pose:  # the pose join: robot_frame()
         return (0, 0, 0)
-    return (GOAL_SIZE, GOAL_SIZE, GOAL_SIZE) if config.goal_join == "every" else (GOAL_SIZE, 0, 0)
+    return (GOAL_SIZE, 0, 0)
 
 
 def training_flops(config: ModelConfig) -> int:
@@ -284,10 +281,9 @@ def training_flops(config: ModelConfig) -> int:
     Forward 2*MACs per layer; backward 2*MACs for the weight gradient of every layer and 2*MACs
     for the input gradient of every layer but the first conv (the scan needs no gradient; the
     input BatchNorm's scale and shift get theirs from conv1's weight gradient) and but fc1's
-    goal columns (nor does the goal; where it also joins fc2 and fc3 it is concatenated to
-    their input, so those gradients are computed). Element-wise work (BatchNorm, ReLU,
+    goal columns (nor does the goal). Element-wise work (BatchNorm, ReLU,
     pooling, dropout, Adam) is left out: it is < 1 % of these.
     """
     macs = forward_macs(config)
-    goal = goal_columns(config)[0] * HIDDEN[0]  # fc2's and fc3's come with their concatenation
+    goal = goal_columns(config)[0] * HIDDEN[0]
     return 2 * sum(macs.values()) * 3 - 2 * macs["conv1"] - 2 * goal

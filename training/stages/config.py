@@ -7,26 +7,34 @@ from typing import Any
 
 from marxbot_mj.episode.rules import EpisodeConfig
 from marxbot_mj.episode.runs import INITIAL_POSES
+from marxbot_mj.fields import validate
 from marxbot_mj.world import stations
 from training.fit.config import TrainConfig
-from training.net.config import _positive_int, check_network_fits_task
+from training.net.config import check_network_fits_task
+
+_COUNT = {"low": 1, "what": "a positive integer"}
+_SEED = {"low": 0, "what": "a non-negative integer"}
 
 
 @dataclass(frozen=True)
 class EvaluateConfig:
-    runs: int = field(default=2000, metadata={"help": "closed-loop runs from unseen starts"})
+    runs: int = field(
+        default=2000, metadata={"help": "closed-loop runs from unseen starts", **_COUNT}
+    )
     seed: int = field(
-        default=1, metadata={"help": "seed of the starts (not the training data's 0: unseen)"}
+        default=1,
+        metadata={"help": "seed of the starts (not the training data's 0: unseen)", **_SEED},
     )
     station: str | None = field(
         default=None,
         metadata={"help": "default: the station the network was trained on",
-                  "choices": stations.names()},
+                  "choices": stations.names},
     )  # fmt: skip
     initial_poses: str = field(
         default="uniform",
-        metadata={"help": "where the runs start", "choices": INITIAL_POSES},
-    )
+        metadata={"help": "where the runs start", "choices": INITIAL_POSES,
+                  "what": "initial poses"},
+    )  # fmt: skip
     demos: bool = field(
         default=True,
         metadata={"help": "also drive from the paper's demo starts, for the trajectory figures"},
@@ -35,14 +43,7 @@ class EvaluateConfig:
     figures: bool = field(default=True, metadata={"help": "draw the comparison figures (PNG)"})
 
     def __post_init__(self) -> None:
-        _positive_int("runs", self.runs)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if self.initial_poses not in INITIAL_POSES:
-            raise ValueError(
-                f"unknown initial poses {self.initial_poses!r}: "
-                f"choose one of {', '.join(INITIAL_POSES)}"
-            )
+        validate(self)
 
 
 @dataclass(frozen=True)
@@ -53,41 +54,39 @@ class DaggerConfig:
 
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
-    data_runs: int = field(default=2000, metadata={"help": "expert runs of round 0 (paper)"})
-    data_seed: int = field(default=0, metadata={"help": "seed of round 0's expert runs"})
-    rounds: int = field(default=4, metadata={"help": "DAgger rounds after round 0"})
-    runs_per_round: int = field(default=1000, metadata={"help": "mixture runs in each round"})
+    data_runs: int = field(
+        default=2000, metadata={"help": "expert runs of round 0 (paper)", **_COUNT}
+    )
+    data_seed: int = field(default=0, metadata={"help": "seed of round 0's expert runs", **_SEED})
+    rounds: int = field(default=4, metadata={"help": "DAgger rounds after round 0", "low": 0})
+    runs_per_round: int = field(
+        default=1000, metadata={"help": "mixture runs in each round", **_COUNT}
+    )
     beta: float = field(
-        default=0.5, metadata={"help": "round 1's probability of the expert's command"}
-    )
+        default=0.5,
+        metadata={"help": "round 1's probability of the expert's command", "low": 0, "high": 1,
+                  "what": "a probability"},
+    )  # fmt: skip
     beta_decay: float = field(
-        default=0.5, metadata={"help": "beta of round k = beta * beta_decay^(k - 1)"}
-    )
+        default=0.5,
+        metadata={"help": "beta of round k = beta * beta_decay^(k - 1)", "low": 0, "high": 1,
+                  "what": "a number"},
+    )  # fmt: skip
     warm_start: bool = field(
         default=False,
         metadata={"help": "start each round's training from the last round's network (else "
                   "afresh)"},
     )  # fmt: skip
     eval_runs: int = field(
-        default=500, metadata={"help": "closed-loop runs measured after each round"}
+        default=500, metadata={"help": "closed-loop runs measured after each round", **_COUNT}
     )
     eval_seed: int = field(
-        default=2, metadata={"help": "seed of those runs (not a training seed: unseen starts)"}
+        default=2,
+        metadata={"help": "seed of those runs (not a training seed: unseen starts)", **_SEED},
     )
 
     def __post_init__(self) -> None:
-        for name in ("data_runs", "runs_per_round", "eval_runs"):
-            _positive_int(name, getattr(self, name))
-        if isinstance(self.rounds, bool) or not isinstance(self.rounds, int) or self.rounds < 0:
-            raise ValueError(f"rounds must be an integer >= 0, got {self.rounds!r}")
-        for name in ("beta", "beta_decay"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
-                raise ValueError(f"{name} must be in [0, 1], got {value!r}")
-        for name in ("data_seed", "eval_seed"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+        validate(self)
         if self.eval_seed == self.data_seed:
             raise ValueError("eval_seed must differ from data_seed: evaluate on unseen starts")
         check_network_fits_task(self.train.model.goal_conditioned, self.episode.task, "the task")

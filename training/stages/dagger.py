@@ -27,6 +27,7 @@ from marxbot_mj.episode.rules import MEMORY_EXPERTS
 from marxbot_mj.episode.runs import GenerateConfig
 from marxbot_mj.runner.generate import generate
 from marxbot_mj.runner.mixture import MixturePolicy
+from training.fit.config import TrainConfig
 from training.fit.train import train
 from training.net.config import differing_keys
 from training.stages.config import DaggerConfig, EvaluateConfig
@@ -44,7 +45,9 @@ def _state(config: DaggerConfig, out: Path) -> dict[str, Any]:
         return {"format": "marxbot-mj-dagger", "config": config.to_dict(), "rounds": []}
     state = json.loads(path.read_text())
     asked = json.loads(json.dumps(config.to_dict()))
-    stored = state.get("config") or {}
+    stored = dict(state.get("config") or {})
+    if "train" in stored:  # its own schema: compared as written now (schema 1 left keys out)
+        stored["train"] = json.loads(json.dumps(TrainConfig.from_dict(stored["train"]).to_dict()))
     # The number of rounds may change: a round depends only on the rounds before it.
     differ = [key for key in differing_keys(stored, asked) if key != "rounds"]
     if differ:

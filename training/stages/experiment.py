@@ -16,6 +16,7 @@ from marxbot_mj.data.dataset import VERSION as DATASET_VERSION
 from marxbot_mj.data.dataset import Dataset, DatasetError
 from marxbot_mj.episode.runs import GenerateConfig
 from marxbot_mj.runner.generate import generate
+from training.fit.config import TrainConfig
 from training.stages.presets import DEFAULT_DATA, Preset, Training
 
 
@@ -102,7 +103,10 @@ def _trained(out: Path, config) -> bool:
         info = load_checkpoint(out).info
     except CheckpointError:
         return False
-    same = info.get("train") == json.loads(json.dumps(config.to_dict()))
+    try:  # compared as configs, so that a schema-1 record of the same settings counts
+        same = TrainConfig.from_dict(info.get("train") or {}) == config
+    except ValueError:
+        same = False
     return same and is_finished(info, config)
 
 

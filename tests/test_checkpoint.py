@@ -7,9 +7,9 @@ import torch
 from safetensors.torch import save_file
 
 from training.net import checkpoint as ckpt
+from training.net.build import build_model
 from training.net.checkpoint import CheckpointError, load_checkpoint, load_model, save_checkpoint
 from training.net.config import NETWORKS
-from training.net.scan_net import build_model
 
 
 def _saved(tmp_path, name="maxpool+dropout"):

@@ -22,6 +22,7 @@ from marxbot_mj.world.assets import mjcf_dir
 from marxbot_mj.world.scene import build_model
 from training.fit.config import TrainConfig
 from training.fit.train import train
+from training.net.build import build_model as build_network
 from training.net.config import (
     Architecture,
     ModelConfig,
@@ -29,7 +30,6 @@ from training.net.config import (
     register_architecture,
     unregister_architecture,
 )
-from training.net.scan_net import build_model as build_network
 from training.stages.config import EvaluateConfig
 from training.stages.evaluate import evaluate
 

@@ -8,10 +8,10 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from training.net import cpu_conv
+from training.net import cpu_conv, pose_net
 from training.net import scan_net as models
+from training.net.build import build_model, forward_macs, parameter_count, training_flops
 from training.net.config import NETWORKS, ModelConfig
-from training.net.scan_net import build_model, parameter_count, training_flops
 
 CONFIGS = NETWORKS  # the presets' networks
 
@@ -59,7 +59,7 @@ def test_the_pose_network_turns_the_goal_into_the_robot_frame_with_its_station_e
     # the robot's way, lies 1 m to its right. The estimate's heading is normalised.
     station = torch.tensor([[0.0, 1.0, 0.0, -2.0]])
     goals = torch.tensor([[0.0, 0.0, 1.0, 0.0], [2.0, 0.0, 0.0, 1.0]])
-    out = models.robot_frame(station.expand(2, 4), goals)
+    out = pose_net.robot_frame(station.expand(2, 4), goals)
     expected = [[0, 1, 0, -1, 0, 1, 0, -1], [0, -1, 1, 0, 0, 1, 0, -1]]
     torch.testing.assert_close(out, torch.tensor(expected, dtype=torch.float32), atol=1e-6, rtol=0)
     model = build_model(CONFIGS["task2@pose"]).eval()
@@ -100,7 +100,11 @@ def test_model_config_is_validated(bad):
 def test_model_config_round_trips_and_refuses_unknown_keys():
     config = NETWORKS["task2"]
     assert ModelConfig.from_dict(config.to_dict()) == config
-    assert "scan_input" not in config.to_dict()  # the paper's input: configs as written before
+    assert config.to_dict()["schema"] == 2 and config.to_dict()["scan_input"] == "distance"
+    schema_1 = {"arch": "maxpool", "dropout": 0.5, "goal_conditioned": True, "goal_join": "fc1"}
+    assert ModelConfig.from_dict(schema_1) == config  # left out: the fields at their defaults
+    with pytest.raises(ValueError, match="schema 3, by another version of marxbot-mj"):
+        ModelConfig.from_dict({**config.to_dict(), "schema": 3})
     inverse = ModelConfig("maxpool", scan_input="inverse")
     assert ModelConfig.from_dict(inverse.to_dict()) == inverse and inverse.name == "maxpool+inverse"
     with pytest.raises(ValueError, match="unknown"):
@@ -207,7 +211,7 @@ def test_flop_count_agrees_with_torch_flop_counter(name):
         model(_scan(8), goal).sum().backward()
     # torch counts conv1's input gradient too (for the BatchNorm parameters); the CPU path gets
     # those from conv1's weight gradient instead, so training_flops leaves it out.
-    conv1 = 2 * models.forward_macs(config)["conv1"]
+    conv1 = 2 * forward_macs(config)["conv1"]
     assert counter.get_total_flops() == 8 * (training_flops(config) + conv1)
 
 
@@ -232,7 +236,6 @@ def test_colour_from_fades_the_colours_of_near_hits_out(fast):
     config = ModelConfig("maxpool", scan_input="inverse", colour_from=0.5)
     assert config.name == "maxpool+inverse+colour0.5"
     assert ModelConfig.from_dict(config.to_dict()) == config
-    assert "colour_from" not in ModelConfig("maxpool").to_dict()  # as written before it
     torch.manual_seed(0)
     gated = build_model(config).eval()
     plain = build_model(ModelConfig("maxpool", scan_input="inverse")).eval()
@@ -276,20 +279,20 @@ def test_a_turned_scan_is_the_turned_robots_and_its_station_pose_turns_back(turn
         ).mT
 
     torch.testing.assert_close(
-        models.roll_scans(as_input(colour, distance), turns), as_input(colour_t, distance_t)
+        pose_net.roll_scans(as_input(colour, distance), turns), as_input(colour_t, distance_t)
     )
     station, station_t = (torch.from_numpy(station_in_robot_frame(p)) for p in (poses, turned))
-    torch.testing.assert_close(models.turn_back(station_t, turns), station, atol=1e-6, rtol=0)
+    torch.testing.assert_close(pose_net.turn_back(station_t, turns), station, atol=1e-6, rtol=0)
 
 
 def test_a_pose_network_given_turns_sees_turned_scans_and_answers_in_the_unturned_frame():
     model = build_model(CONFIGS["task2@pose"]).eval()
     scan, goal, turns = _scan(3), torch.randn(3, 4), torch.tensor([0, 5, 120])
     with torch.no_grad():
-        _, plain = model.forward_parts(models.roll_scans(scan, turns), goal)
+        _, plain = model.forward_parts(pose_net.roll_scans(scan, turns), goal)
         speeds, estimate = model.forward_parts(scan, goal, turns)
         speeds_back, _ = model.forward_parts(scan, goal, torch.zeros(3, dtype=torch.long))
-    torch.testing.assert_close(estimate, models.turn_back(plain, turns))
+    torch.testing.assert_close(estimate, pose_net.turn_back(plain, turns))
     assert torch.equal(speeds_back, model.forward_parts(scan, goal)[0])
     assert not torch.allclose(speeds, speeds_back)
     with pytest.raises(ValueError, match="estimates the station's pose"):
@@ -299,7 +302,6 @@ def test_a_pose_network_given_turns_sees_turned_scans_and_answers_in_the_unturne
 def test_estimate_turns_averages_the_estimates_of_quarter_turned_scans_when_driving():
     config = ModelConfig("maxpool", goal_conditioned=True, goal_join="pose", estimate_turns=4)
     assert config.name.endswith("+turns4") and config.to_dict()["estimate_turns"] == 4
-    assert "estimate_turns" not in CONFIGS["task2@pose"].to_dict()  # as written before it
     model = build_model(config).eval()
     single = build_model(CONFIGS["task2@pose"]).eval()
     single.load_state_dict(model.state_dict())
@@ -308,7 +310,7 @@ def test_estimate_turns_averages_the_estimates_of_quarter_turned_scans_when_driv
         each = [single.estimate(scan, torch.full((3,), turn)) for turn in (0, 45, 90, 135)]
         speeds, estimate = model.forward_parts(scan, goal)
         torch.testing.assert_close(estimate, torch.stack(each).mean(0))
-        h = models.robot_frame(estimate, goal)  # the head drives on the mean estimate
+        h = pose_net.robot_frame(estimate, goal)  # the head drives on the mean estimate
         for layer in model.control:
             h = torch.relu(layer(h))
         torch.testing.assert_close(speeds, model.fc3(h))
@@ -318,8 +320,7 @@ def test_estimate_turns_averages_the_estimates_of_quarter_turned_scans_when_driv
         model.estimate(scan, torch.tensor([1, 2]))
     with pytest.raises(ValueError, match="whole rays"):
         model.estimate(scan, torch.full((3,), 1.5))
-    with pytest.raises(ValueError, match="estimates no station pose"):
-        build_model(CONFIGS["maxpool"]).estimate(scan)
+    assert not hasattr(build_model(CONFIGS["maxpool"]), "estimate")  # the paper's: no pose
     for bad in (0, 7, 181, 2.0):
         with pytest.raises(ValueError, match="estimate_turns"):
             ModelConfig("maxpool", goal_conditioned=True, goal_join="pose", estimate_turns=bad)

@@ -28,9 +28,10 @@ from training.fit.step import (
 )
 from training.fit.targets import TargetScale
 from training.fit.train import TrainingError, train
+from training.net.build import build_model
 from training.net.checkpoint import CheckpointError, load_checkpoint, load_model
 from training.net.config import NETWORKS, ModelConfig
-from training.net.scan_net import ScanNet, build_model
+from training.net.scan_net import ScanNet
 from training.stages.policy import NetworkPolicy
 from training.studies import bench
 
@@ -226,7 +227,7 @@ def test_a_pose_network_learns_the_station_from_turned_scans(tmp_path, monkeypat
 
 def test_the_control_head_refits_to_commands_of_the_true_poses():
     from training.fit.control_fit import mlp_forward, refit_control
-    from training.net.scan_net import robot_frame
+    from training.net.pose_net import robot_frame
 
     torch.manual_seed(0)
     model = build_model(ModelConfig("maxpool", goal_conditioned=True, goal_join="pose"))

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from marxbot_mj.world.constants import NEAR_GOAL_RELABEL_RADIUS as RELABEL_RADIUS
-from training.net.scan_net import robot_frame
+from training.net.pose_net import robot_frame
 
 BATCH_SIZE = 256
 LR = 1e-3
@@ -26,7 +26,7 @@ LR = 1e-3
 
 
 def mlp_forward(layers: Sequence[nn.Linear], x: torch.Tensor) -> torch.Tensor:
-    """The layers with a ReLU between each and the next (as `ScanNet`'s control head)."""
+    """The layers with a ReLU between each and the next (as `PoseNet`'s control head)."""
     for layer in layers[:-1]:
         x = F.relu(layer(x))
     return layers[-1](x)

@@ -28,7 +28,7 @@ def with_pose_loss(
     loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], weight: float
 ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
     """`loss_fn` on the command (the first 2 columns) plus `weight` times the MSE of the
-    station's estimated pose (the 4 after them: `ScanNet.training_output`)."""
+    station's estimated pose (the 4 after them: `PoseNet.training_output`)."""
 
     def loss(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         pose = F.mse_loss(prediction[:, 2:], target[:, 2:])

@@ -22,8 +22,9 @@ from tqdm import tqdm
 
 from marxbot_mj.episode.rules import EpisodeConfig
 from training.fit.config import TrainConfig
-from training.fit.control_fit import fitted_labels, refit_control, relabel_near_goal
+from training.fit.control_fit import fitted_labels
 from training.fit.data import channel_stats, load_splits, open_dataset
+from training.fit.refit import refit_control_head, refit_is_asked
 from training.fit.run_folder import (
     RUN_FORMAT,
     TrainingError,
@@ -45,8 +46,9 @@ from training.fit.step import (
     with_sample_weights,
 )
 from training.fit.targets import TargetScale
+from training.net.build import build_model, parameter_count
 from training.net.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from training.net.scan_net import SCAN_SIZE, build_model, parameter_count
+from training.net.scan_net import SCAN_SIZE
 
 
 def _rng_state(generator: torch.Generator) -> dict[str, torch.Tensor]:
@@ -181,42 +183,6 @@ def _train_epoch(model, optimizer, loss_fn, data, z_target, shuffle, config, epo
     return total / seen, seen
 
 
-def _refit_control_head(
-    model, config, splits, train_data, z_train, val_data, z_val, scale, loss_fn, task
-):
-    """Refit a pose network's control head on the true poses (`training.fit.control_fit`), to the
-    recorded labels or another expert's; returns the refit's record (its validation scores)."""
-    started = time.perf_counter()
-    z_control = z_train[:, :2]
-    if config.control_expert != "recorded":
-        wheels = relabel_near_goal(
-            splits["train"].target.numpy(),
-            train_data.robot_pose,
-            train_data.goal_pose,
-            expert=config.control_expert,
-            task=task,
-            raw=config.target == "expert_command",  # else the command as applied
-        )
-        z_control = scale.to_z(torch.from_numpy(wheels).to(z_train))
-    refit_control(
-        model,
-        train_data.station,
-        train_data.goal,
-        z_control,
-        epochs=config.control_epochs,
-        seed=config.seed,
-        loss_fn=loss_fn,
-    )
-    val_loss, scores = _validate(model, val_data, z_val, scale, loss_fn, config)
-    return {
-        "epochs": config.control_epochs,
-        "expert": config.control_expert,
-        "val_loss": val_loss,
-        **scores,
-        "seconds": time.perf_counter() - started,
-    }
-
-
 def _stop_reason(state: dict, config: TrainConfig, until) -> str | None:
     """Why the run stops after its last recorded epoch, or None to go on."""
     epoch = len(state["history"])
@@ -346,18 +312,16 @@ def train(
         bar.close()
         last = _clone_state(model)
         model.load_state_dict(best)  # the best epoch's weights, copied, outputting wheel speeds
-        fit = state["control_fit"] or {}
-        done = (fit.get("epochs"), fit.get("expert", "recorded"))  # older runs: recorded labels
-        asked = (config.control_epochs, config.control_expert)
-        if pose and config.control_epochs and done != asked:
+        if refit_is_asked(config, state):
             log(
                 f"fitting the control head {config.control_epochs} epochs on the true poses, "
                 f"to {fitted_labels(config.control_expert)}"
             )
             task = datasets[0].config.get("task")
-            state["control_fit"] = _refit_control_head(
-                model, config, splits, train_data, z_train, val_data, z_val, scale, loss_fn, task
-            )
+            state["control_fit"] = refit_control_head(
+                model, config, splits, (train_data, z_train), (val_data, z_val), scale, task,
+                validate=lambda: _validate(model, val_data, z_val, scale, loss_fn, config),
+            )  # fmt: skip
             best = scale.folded(_clone_state(model))
             save_checkpoint(
                 ckpt_file,

@@ -29,8 +29,8 @@ from safetensors import safe_open
 from safetensors.torch import save as safetensors_save
 
 from marxbot_mj.data.commit import write_atomic
+from training.net.build import build_model
 from training.net.config import ModelConfig
-from training.net.scan_net import ScanNet, build_model
 
 FORMAT = "marxbot-mj-checkpoint"
 VERSION = 2  # 2: the checksum covers the info (configs, dataset, history) too
@@ -162,7 +162,7 @@ def load_model(
     device: str | torch.device = "cpu",
     *,
     which: str = "model",
-) -> ScanNet:
+) -> torch.nn.Module:
     """The network of a checkpoint in eval mode; `config`: refuse any other architecture."""
     checkpoint = path if isinstance(path, Checkpoint) else load_checkpoint(path)
     try:

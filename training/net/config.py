@@ -14,7 +14,7 @@ from marxbot_mj.episode import tasks
 from marxbot_mj.fields import validate
 from marxbot_mj.world import constants as C
 
-GOAL_JOINS = ("fc1", "pose")  # training.net.scan_net.ScanNet: where the goal joins
+GOAL_JOINS = ("fc1", "pose")  # where the goal joins: ScanNet's fc1, or PoseNet's pose estimate
 SCAN_INPUTS = (
     "distance",
     "inverse",
@@ -215,7 +215,7 @@ for _name, _help in zip(
     ),
     strict=True,
 ):
-    register_architecture(Architecture(_name, _help, "training.net.scan_net:ScanNet"))
+    register_architecture(Architecture(_name, _help, "training.net.pose_net:network"))
 
 
 def check_network_fits_task(goal_conditioned: bool, task: str | None, where: str) -> None:

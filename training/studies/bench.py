@@ -23,8 +23,9 @@ from marxbot_mj.bench import machine
 from training.fit.config import RECIPES, TrainConfig
 from training.fit.data import SplitData
 from training.fit.step import adam, keep_freed_memory, loss_function, train_step, with_pose_loss
+from training.net.build import build_model, training_flops
 from training.net.config import NETWORKS
-from training.net.scan_net import SCAN_CHANNELS, SCAN_SIZE, build_model, training_flops
+from training.net.scan_net import SCAN_CHANNELS, SCAN_SIZE
 
 DEFAULT_NETWORKS = ("baseline", "maxpool+dropout")  # the paper's experiment 1 pair
 BATCH_SIZE = RECIPES["ours"]["batch_size"]  # what training runs at by default (paper: 2**14)

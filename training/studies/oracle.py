@@ -31,7 +31,7 @@ import torch
 from marxbot_mj.metrics.scores import command_scores, scores_by_band
 from training.fit.control_fit import fit_mlp, mlp_forward
 from training.fit.data import goal_features, open_dataset, station_in_robot_frame
-from training.net.scan_net import CONTROL_HIDDEN, robot_frame
+from training.net.pose_net import CONTROL_HIDDEN, robot_frame
 
 KEYS = ["robot_pose", "goal_pose", "expert_command_clamped", "position_error"]
 

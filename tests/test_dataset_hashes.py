@@ -18,7 +18,8 @@ from marxbot_mj.episode.rules import EpisodeConfig as Episode
 from marxbot_mj.episode.runs import GenerateConfig
 from marxbot_mj.runner.generate import generate
 
-RECORD = json.loads((Path(__file__).parent / "data" / "dataset_hashes.json").read_text())
+PINNED = Path(__file__).parent / "data" / "dataset_hashes.json"
+RECORD = json.loads(PINNED.read_text())
 OLD = "clearance"  # the default expert when the hashes were recorded
 NEAR = {"colour_range": 1.5}  # and the scanner, which saw no colour beyond its range
 CONFIGS = {
@@ -62,28 +63,55 @@ def _digests(path: Path) -> dict[str, str]:
     return out
 
 
-def _same_environment() -> bool:
-    env = RECORD["environment"]
+def _environment() -> dict:
     features = sorted(k for k, v in __cpu_features__.items() if v)
-    return (env["numpy"], env["mujoco"], env["cpu_features"]) == (
-        np.__version__,
-        mujoco.__version__,
-        features,
-    )
+    return {"numpy": np.__version__, "mujoco": mujoco.__version__, "cpu_features": features}
+
+
+def _recorded_hashes() -> dict | None:
+    """The hashes pinned on a machine like this one (same builds and CPU features), if any."""
+    here = _environment()
+    for record in RECORD["records"]:
+        if record["environment"] == here:
+            return record["hashes"]
+    return None
+
+
+def _generate(name: str, out: Path) -> dict[str, str]:
+    policy = ScanPolicy() if name == "t1_policy" else None
+    policy_name = "spin" if policy else "expert"
+    generate(CONFIGS[name], out, policy=policy, policy_name=policy_name, progress=False)
+    return _digests(out)
 
 
 @pytest.mark.skipif(
-    not _same_environment(),
-    reason="float results depend on the numpy/MuJoCo builds and the CPU: hashes not comparable",
+    _recorded_hashes() is None,
+    reason="float results depend on the numpy/MuJoCo builds and the CPU: no hashes pinned for "
+    "this machine (python tests/test_dataset_hashes.py --pin)",
 )
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_datasets_are_bit_identical_to_the_recorded_ones(name, tmp_path):
-    policy = ScanPolicy() if name == "t1_policy" else None
-    generate(
-        CONFIGS[name],
-        tmp_path,
-        policy=policy,
-        policy_name="spin" if policy else "expert",
-        progress=False,
-    )
-    assert _digests(tmp_path) == RECORD["hashes"][name]
+    assert _generate(name, tmp_path) == _recorded_hashes()[name]
+
+
+def pin() -> None:
+    """Record this machine's hashes beside the others' (replacing its own): run it on a commit
+    whose datasets are known to be right, e.g. one that `tools/fingerprint.py` showed equal to
+    the commit before a change."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        hashes = {name: _generate(name, Path(folder) / name) for name in CONFIGS}
+    here = _environment()
+    records = [r for r in RECORD["records"] if r["environment"] != here]
+    RECORD["records"] = [*records, {"environment": here, "hashes": hashes}]
+    PINNED.write_text(json.dumps(RECORD, indent=1) + "\n")
+    print(f"pinned {len(hashes)} datasets' hashes for this machine in {PINNED}")
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:] != ["--pin"]:
+        sys.exit("usage: python tests/test_dataset_hashes.py --pin")
+    pin()

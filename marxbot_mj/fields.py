@@ -21,6 +21,7 @@ it (`int | None`: None passes). Floats accept ints and are stored as floats.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -107,17 +108,30 @@ def check_value(name: str, value: Any, kind: Any, meta: Mapping[str, Any]) -> An
     return value
 
 
-def validate(config: Any) -> None:
+@functools.cache
+def _field_kinds(cls: type) -> dict[str, tuple[Any, bool]]:
+    """Each field's type and whether None is allowed, from the annotations (resolved once per
+    class: resolving them is most of a validation's cost)."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: scalar_type(hints[f.name]) for f in dataclasses.fields(cls)}
+
+
+def validate(
+    config: Any, *, owner: str = "", rules: Mapping[str, Mapping[str, Any]] | None = None
+) -> None:
     """Check and normalise, in place, every field of the frozen dataclass `config` whose
-    metadata or annotation says what it takes; nested dataclasses check themselves."""
-    hints = typing.get_type_hints(type(config))
+    metadata (or entry in `rules`, for a dataclass whose fields are plain defaults) or
+    annotation says what it takes; nested dataclasses check themselves. `owner` prefixes the
+    field's name in messages ("PlannerConfig.")."""
+    kinds = _field_kinds(type(config))
     for f in dataclasses.fields(config):
-        kind, optional = scalar_type(hints[f.name])
+        meta = {**f.metadata, **(rules or {}).get(f.name, {})}
+        kind, optional = kinds[f.name]
         value = getattr(config, f.name)
         if (value is None and optional) or dataclasses.is_dataclass(kind):
             continue
-        if kind not in (bool, int, float) and not ({"choices", "retired"} & set(f.metadata)):
+        if kind not in (bool, int, float) and not ({"choices", "retired"} & set(meta)):
             continue
-        checked = check_value(f.name, value, kind, f.metadata)
+        checked = check_value(owner + f.name, value, kind, meta)
         if checked is not value:
             object.__setattr__(config, f.name, checked)

@@ -3,11 +3,9 @@
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
-import numpy as np
-
+from marxbot_mj.fields import check_value, validate
 from marxbot_mj.world import constants as C
 
 
@@ -44,68 +42,30 @@ class ExpertConfig:
     reverse_when_facing: bool = False
 
     def __post_init__(self) -> None:
-        positive = (
-            "k1",
-            "k2",
-            "k3",
-            "beta",
-            "v_max",
-            "axle",
-            "max_wheel_speed",
-            "strip_half_width",
-            "detour_margin",
-        )
-        for f in fields(ExpertConfig):  # a subclass validates the fields it adds
-            name = f.name
-            value = getattr(self, name)
-            if name in ("reverse_gear", "detour", "reverse_when_facing"):
-                if not isinstance(value, (bool, np.bool_)):
-                    raise ValueError(f"ExpertConfig.{name} must be a bool, got {value!r}")
-                object.__setattr__(self, name, bool(value))
-                continue
-            if name in ("detour_front", "detour_back", "detour_exit"):
-                try:
-                    pair = tuple(_real(name, v) for v in value)
-                except TypeError as exc:
-                    raise ValueError(
-                        f"ExpertConfig.{name} must be a pair (x, y), got {value!r}"
-                    ) from exc
-                if len(pair) != 2:
-                    raise ValueError(f"ExpertConfig.{name} must be a pair (x, y), got {value!r}")
-                object.__setattr__(self, name, pair)
-                continue
-            if name == "strip_x":
-                try:
-                    lo, hi = (_real(name, v) for v in value)
-                except TypeError as exc:
-                    raise ValueError(
-                        f"ExpertConfig.strip_x must be a pair (x_min, x_max), got {value!r}"
-                    ) from exc
-                except ValueError as exc:
-                    if "must be a real" in str(exc):
-                        raise
-                    raise ValueError(
-                        f"ExpertConfig.strip_x must be a pair (x_min, x_max), got {value!r}"
-                    ) from exc
-                if not lo < hi:
-                    raise ValueError(f"ExpertConfig.strip_x must have x_min < x_max, got {value!r}")
-                object.__setattr__(self, name, (lo, hi))
-                continue
-            x = _real(name, value)
-            if name in positive and not x > 0:
-                raise ValueError(f"ExpertConfig.{name} must be > 0, got {value!r}")
-            if name == "lam" and not x > 1:
-                raise ValueError(f"ExpertConfig.lam must be > 1 (paper: lambda > 1), got {value!r}")
-            if name == "hysteresis" and not x >= 0:
-                raise ValueError(f"ExpertConfig.hysteresis must be >= 0, got {value!r}")
-            object.__setattr__(self, name, x)
+        # The scalars by their rules; a subclass's own fields check themselves.
+        validate(self, owner="ExpertConfig.", rules=_RULES)
+        for name in ("detour_front", "detour_back", "detour_exit", "strip_x"):
+            object.__setattr__(self, name, _pair(name, getattr(self, name)))
+        lo, hi = self.strip_x
+        if not lo < hi:
+            raise ValueError(f"ExpertConfig.strip_x must have x_min < x_max, got {self.strip_x!r}")
 
 
-def _real(name: str, value: object) -> float:
-    """`value` as a finite float, or ValueError naming the field."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
-        raise ValueError(f"ExpertConfig.{name} must be a real number, got {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ValueError(f"ExpertConfig.{name} must be finite, got {value!r}")
-    return x
+_POSITIVE = ("k1", "k2", "k3", "beta", "v_max", "axle", "max_wheel_speed", "strip_half_width",
+             "detour_margin")  # fmt: skip
+_RULES = {
+    **dict.fromkeys(_POSITIVE, {"above": 0}),
+    "lam": {"above": 1, "what": "a finite number (paper: lambda > 1)"},
+    "hysteresis": {"low": 0},
+}
+
+
+def _pair(name: str, value: object) -> tuple[float, float]:
+    """`value` as a pair of finite floats (x, y), or ValueError naming the field."""
+    try:
+        pair = tuple(check_value(f"ExpertConfig.{name}", v, float, {}) for v in value)  # type: ignore[union-attr]
+    except TypeError as exc:
+        raise ValueError(f"ExpertConfig.{name} must be a pair of numbers, got {value!r}") from exc
+    if len(pair) != 2:
+        raise ValueError(f"ExpertConfig.{name} must be a pair of numbers, got {value!r}")
+    return pair

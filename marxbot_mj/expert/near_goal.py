@@ -25,6 +25,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from marxbot_mj.fields import validate
 from marxbot_mj.world import constants as C
 from marxbot_mj.world.geometry import wrap_angle
 
@@ -70,15 +71,9 @@ class NearGoalConfig:
     corridor_align: float = math.radians(5)
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-                raise ValueError(f"NearGoalConfig.{f.name} must be a real number, got {value!r}")
-            if not (math.isfinite(value) and value >= 0) or (
-                f.name not in ("backoff_gain", "corridor", "corridor_start") and value == 0
-            ):
-                raise ValueError(f"NearGoalConfig.{f.name} must be finite and > 0, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+        zero_allowed = ("backoff_gain", "corridor", "corridor_start")
+        rules = {f.name: {"low" if f.name in zero_allowed else "above": 0} for f in fields(self)}
+        validate(self, owner="NearGoalConfig.", rules=rules)
         if not self.radius_in < self.radius_out or not self.heading_in < self.heading_out:
             raise ValueError("NearGoalConfig: the *_in bounds must be below the *_out bounds")
         if not self.backoff <= self.backoff_max < self.radius_out:

@@ -21,7 +21,6 @@ out). Figures and tuning: docs/EXPERT.md, Part 3.
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +28,7 @@ import numpy as np
 from marxbot_mj.expert.config import ExpertConfig
 from marxbot_mj.expert.law import Expert, unicycle_command, wheel_speeds
 from marxbot_mj.expert.unicycle import arc_step
+from marxbot_mj.fields import validate
 from marxbot_mj.world import constants as C
 from marxbot_mj.world.stations import station_distance
 
@@ -63,29 +63,12 @@ class PlannerConfig:
     replan_every: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("ring_radius", "handover", "margin", "arrive"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise ValueError(f"PlannerConfig.{name} must be a number > 0, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"PlannerConfig.{name} must be finite, got {value!r}")
-        for name in ("bearings", "max_steps"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"PlannerConfig.{name} must be a positive int, got {value!r}")
-        if (
-            isinstance(self.replan_every, bool)
-            or not isinstance(self.replan_every, int)
-            or self.replan_every < 0
-        ):
-            raise ValueError(
-                f"PlannerConfig.replan_every must be an int >= 0, got {self.replan_every!r}"
-            )
-        for name in ("prefer_base", "forward_only"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(
-                    f"PlannerConfig.{name} must be a bool, got {getattr(self, name)!r}"
-                )
+        positive, count = {"above": 0}, {"low": 1}
+        validate(self, owner="PlannerConfig.", rules={
+            **dict.fromkeys(("ring_radius", "handover", "margin", "arrive"), positive),
+            **dict.fromkeys(("bearings", "max_steps"), count),
+            "replan_every": {"low": 0},
+        })  # fmt: skip
 
 
 def waypoints(config: PlannerConfig) -> np.ndarray:

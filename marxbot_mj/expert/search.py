@@ -11,11 +11,11 @@ law until the station comes into sight).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from marxbot_mj.fields import validate
 from marxbot_mj.world import constants as C
 from marxbot_mj.world.stations import station_distance
 
@@ -34,17 +34,8 @@ class SearchConfig:
     # not bring the station into sight within the horizon
 
     def __post_init__(self) -> None:
-        for name in ("v", "omega", "sight_margin", "turn"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-                raise ValueError(f"SearchConfig.{name} must be a real number, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"SearchConfig.{name} must be finite, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)):
-            raise ValueError(f"SearchConfig.horizon must be an int, got {self.horizon!r}")
-        if self.horizon < 1 or self.sight_margin < 0:
-            raise ValueError("SearchConfig: need horizon >= 1 and sight_margin >= 0")
+        validate(self, owner="SearchConfig.", rules={"horizon": {"low": 1},
+                                                     "sight_margin": {"low": 0}})  # fmt: skip
 
 
 def arc_positions(robot_pose: np.ndarray, v: float, omega: float, times: np.ndarray) -> np.ndarray:

@@ -1,10 +1,9 @@
 """Fitting a control MLP on the true relative poses (the goal and the station in the robot
-frame, `training.net.scan_net.robot_frame`): the oracle's fit (`training.studies.oracle`), and the
-second
-stage of training a network that estimates the station's pose, whose control head is refitted
-so. At 16 epochs of the joint training that head is under-fitted (the same MLP docks 63 % after
-10 epochs on the true poses, 91 % after 30; docs/results/README.md, "How precisely the station
-must be seen"); on the true poses it fits in one to two minutes.
+frame, `training.net.pose_net.robot_frame`): the oracle's fit (`training.studies.oracle`), and
+the second stage of training a network that estimates the station's pose, whose control head
+is refitted so. At 16 epochs of the joint training that head is under-fitted (the same MLP
+docks 63 % after 10 epochs on the true poses, 91 % after 30; docs/results/README.md, "How
+precisely the station must be seen"); on the true poses it fits in one to two minutes.
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ KEYS = ["robot_pose", "goal_pose", "expert_command_clamped", "position_error"]
 
 def relative_poses(robot_pose: np.ndarray, goal_pose: np.ndarray) -> np.ndarray:
     """(N, 8): the goal (x, y, cos, sin of its heading) and the station's origin pose in the
-    robot frame (`training.net.scan_net.robot_frame`, here from the true poses)."""
+    robot frame (`training.net.pose_net.robot_frame`, here from the true poses)."""
     station = torch.from_numpy(station_in_robot_frame(robot_pose))
     goal = torch.from_numpy(goal_features(goal_pose))
     return robot_frame(station, goal).numpy()

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from marxbot_mj.fields import validate
+
 FORMATS = ("lerobot", "robomimic")
 # The action column: what a policy should learn (the expert's label), or what the motors got.
 ACTIONS = {"expert": "expert_command_clamped", "applied": "applied_command"}
@@ -35,7 +37,8 @@ class ExportConfig:
     data_file_size_mb: float = field(
         default=100.0,
         metadata={"help": "lerobot: start the next data (and episodes) parquet file once one "
-                  "reaches this size (LeRobot's data_files_size_in_mb)"},
+                  "reaches this size (LeRobot's data_files_size_in_mb)", "above": 0,
+                  "what": "a number"},
     )  # fmt: skip
     compression: str = field(
         default="none",
@@ -49,18 +52,4 @@ class ExportConfig:
     )  # fmt: skip
 
     def __post_init__(self) -> None:
-        if self.format not in FORMATS:
-            raise ValueError(f"unknown format {self.format!r}: choose one of {', '.join(FORMATS)}")
-        if self.action not in ACTIONS:
-            raise ValueError(f"unknown action {self.action!r}: choose one of {', '.join(ACTIONS)}")
-        if self.split not in SPLIT_CHOICES:
-            raise ValueError(
-                f"unknown split {self.split!r}: choose one of {', '.join(SPLIT_CHOICES)}"
-            )
-        size = self.data_file_size_mb
-        if isinstance(size, bool) or not isinstance(size, int | float) or not size > 0:
-            raise ValueError(f"data_file_size_mb must be a positive number, got {size!r}")
-        if self.compression not in COMPRESSIONS:
-            raise ValueError(
-                f"unknown compression {self.compression!r}: choose one of {', '.join(COMPRESSIONS)}"
-            )
+        validate(self)

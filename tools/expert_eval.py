@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from marxbot_mj.episode import tasks
 from marxbot_mj.episode.rules import EXPERTS, expert_config
 from marxbot_mj.episode.runs import draw_runs
 from marxbot_mj.expert.config import ExpertConfig
@@ -27,6 +28,7 @@ from marxbot_mj.expert.search import SearchConfig
 from marxbot_mj.expert.smooth import NEAR, SEARCH, TURN, SmoothExpertConfig
 from marxbot_mj.expert.unicycle import TASK1_GOAL
 from marxbot_mj.world import constants as C
+from marxbot_mj.world import stations
 from marxbot_mj.world.geometry import wrap_angle
 from marxbot_mj.world.stations import station_distance
 
@@ -359,10 +361,10 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = p.add_subparsers(required=True)
     q = sub.add_parser("physics", help="success, contact and steps of 2000 runs")
-    q.add_argument("--task", default="fixed_goal", choices=["fixed_goal", "ring_goal"])
+    q.add_argument("--task", default="fixed_goal", choices=tasks.names())
     q.add_argument("--expert", default="smooth", choices=EXPERTS)
     q.add_argument("--variant", default="smooth", choices=VARIANTS)
-    q.add_argument("--station", default="mono", choices=C.STATIONS)
+    q.add_argument("--station", default="mono", choices=stations.names())
     q.add_argument("--search", action="store_true", help="scan and pass sees_station")
     q.add_argument("--steps", type=int, default=C.EPISODE_STEPS)
     q.set_defaults(func=_physics)

@@ -1,0 +1,29 @@
+"""The scripts in tools/ (the docs' figures, the restructuring fingerprints) still run: each
+compiles against today's packages and answers --help (a stale import fails here)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TOOLS = Path(__file__).resolve().parent.parent / "tools"
+
+
+@pytest.mark.parametrize("script", ["expert_eval.py", "fingerprint.py", "unicycle_study.py"])
+def test_a_tool_answers_help(script):
+    done = subprocess.run(
+        [sys.executable, str(TOOLS / script), "--help"], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    assert "usage:" in done.stdout
+
+
+def test_the_figure_script_imports(tmp_path):
+    code = f"import sys; sys.path.insert(0, {str(TOOLS)!r}); import expert_figures; print('ok')"
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr

@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("marxbot_mj", "training", "marxbot_cli")
 # Bottom to top; a module may import its own layer and those before it. Peers share a rank.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("marxbot_mj", "marxbot_mj.resources"),  # the package's face and leaf helpers
+    ("marxbot_mj", "marxbot_mj.resources", "marxbot_mj.fields", "marxbot_mj.registry"),  # leaves
     ("marxbot_mj.world",),
     ("marxbot_mj.expert",),
     ("marxbot_mj.episode",),

@@ -13,6 +13,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from marxbot_mj.expert.config import ExpertConfig
+from marxbot_mj.registry import Registry
 
 
 @dataclass(frozen=True)
@@ -41,31 +42,19 @@ class NamedExpert:
 
 
 _BACK_OFF = "its back-off from a stall beside the goal"
-_EXPERTS: dict[str, NamedExpert] = {}
+EXPERTS: Registry[NamedExpert] = Registry("expert")
+get, names = EXPERTS.get, EXPERTS.names
 
 
 def register(expert: NamedExpert) -> NamedExpert:
-    if expert.name in _EXPERTS:
-        raise ValueError(f"an expert named {expert.name!r} is registered already")
     if expert.memory is None and expert.plans and expert.back_off:
         expert = dataclasses.replace(expert, memory=_BACK_OFF)
-    _EXPERTS[expert.name] = expert
-    return expert
-
-
-def get(name: str) -> NamedExpert:
-    if name not in _EXPERTS:
-        raise ValueError(f"unknown expert {name!r}: choose one of {', '.join(_EXPERTS)}")
-    return _EXPERTS[name]
-
-
-def names() -> tuple[str, ...]:
-    return tuple(_EXPERTS)
+    return EXPERTS.register(expert)
 
 
 def memory_experts() -> dict[str, str]:
     """The experts whose command hangs on their memory of the run, with the reason."""
-    return {e.name: e.memory for e in _EXPERTS.values() if e.memory}
+    return {e.name: e.memory for e in EXPERTS if e.memory}
 
 
 for _expert in (

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from marxbot_mj.registry import Registry
 from marxbot_mj.world import constants as C
 from marxbot_mj.world.assets import mjcf_dir
 
@@ -91,42 +92,24 @@ class Station:
         return np.array([part.rgb for part in self.parts])  # (3, 3) in [0, 1]
 
 
-_STATIONS: dict[str, Station] = {}
 _REFERENCE = Station("poly", "polychrome", "red, green and yellow parts (the paper's polychrome)")
 BOXES = _REFERENCE.boxes  # (3, 4): the shape the experts plan round
 HEIGHT = _REFERENCE.height
 
 
-def register(station: Station) -> Station:
-    """Add `station` under its name; a taken name, or a shape the experts do not know, is
-    refused."""
-    if station.name in _STATIONS:
-        raise ValueError(f"a station named {station.name!r} is registered already")
+def _check(station: Station) -> None:
+    """A shape the experts do not know is refused."""
     if not np.array_equal(station.boxes, BOXES):
         raise ValueError(
             f"station {station.name!r} ({station.path}) has another shape than the reference "
             f"station's boxes {BOXES.tolist()}: the experts plan round that shape only"
         )
-    _STATIONS[station.name] = station
-    return station
 
 
-def unregister(name: str) -> None:
-    """Remove a station (for tests that register their own)."""
-    get(name)
-    del _STATIONS[name]
-
-
-def get(name: str) -> Station:
-    if name not in _STATIONS:
-        raise ValueError(f"unknown station {name!r}: choose one of {', '.join(_STATIONS)}")
-    return _STATIONS[name]
-
-
-def names() -> tuple[str, ...]:
-    return tuple(_STATIONS)
-
-
+STATIONS: Registry[Station] = Registry("station", _check)
+register, unregister, get, names = (
+    STATIONS.register, STATIONS.unregister, STATIONS.get, STATIONS.names
+)  # fmt: skip
 register(Station("mono", "monochrome", "one colour (the paper's monochrome)",
                  material=C.STATION_MONO_MATERIAL))  # fmt: skip
 register(_REFERENCE)
@@ -146,7 +129,7 @@ def station_parts(station: str) -> list[StationPart]:
 def identify(geom_rgb: np.ndarray) -> Station:
     """The registered station whose parts have these colours ((3, 3) in [0, 1], in
     C.STATION_GEOMS order), as a compiled model shows them."""
-    for station in _STATIONS.values():
+    for station in STATIONS:
         if np.allclose(station.colours, geom_rgb, atol=1e-6):
             return station
     raise ValueError(f"no registered station has the part colours {np.round(geom_rgb, 3).tolist()}")

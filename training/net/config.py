@@ -12,6 +12,7 @@ from typing import Any
 
 from marxbot_mj.episode import tasks
 from marxbot_mj.fields import validate
+from marxbot_mj.registry import Registry
 from marxbot_mj.world import constants as C
 
 GOAL_JOINS = ("fc1", "pose")  # where the goal joins: ScanNet's fc1, or PoseNet's pose estimate
@@ -69,33 +70,20 @@ class Architecture:
         return getattr(importlib.import_module(module), name)
 
 
-_ARCHITECTURES: dict[str, Architecture] = {}
+def _check(entry: Architecture) -> None:
+    if not (isinstance(entry.config, type) and issubclass(entry.config, ModelConfig)):
+        raise ValueError(f"{entry.name}: its config must be ModelConfig or a subclass")
+
+
+ARCHITECTURES: Registry[Architecture] = Registry("arch", _check)
+architecture, architectures = ARCHITECTURES.get, ARCHITECTURES.names
+unregister_architecture = ARCHITECTURES.unregister
 
 
 def register_architecture(entry: Architecture) -> Architecture:
-    if entry.name in _ARCHITECTURES:
-        raise ValueError(f"an architecture named {entry.name!r} is registered already")
     if entry.config is None:
         entry = replace(entry, config=ModelConfig)
-    if not (isinstance(entry.config, type) and issubclass(entry.config, ModelConfig)):
-        raise ValueError(f"{entry.name}: its config must be ModelConfig or a subclass")
-    _ARCHITECTURES[entry.name] = entry
-    return entry
-
-
-def unregister_architecture(name: str) -> None:
-    architecture(name)
-    del _ARCHITECTURES[name]
-
-
-def architecture(name: str) -> Architecture:
-    if name not in _ARCHITECTURES:
-        raise ValueError(f"unknown arch {name!r}: choose one of {', '.join(_ARCHITECTURES)}")
-    return _ARCHITECTURES[name]
-
-
-def architectures() -> tuple[str, ...]:
-    return tuple(_ARCHITECTURES)
+    return ARCHITECTURES.register(entry)
 
 
 _TURNS = "a whole divisor of the 180 rays (1, 2, 3, 4, 5, 6, 9, 10, 12, ...), so the turns are even"

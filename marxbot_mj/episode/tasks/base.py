@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from marxbot_mj.registry import Registry
+
 
 @dataclass(frozen=True)
 class Task:
@@ -45,44 +47,24 @@ def finite_goal(goal: Sequence[float]) -> np.ndarray:
     return goal
 
 
-_TASKS: dict[str, Task] = {}
-
-
-def register(task: Task) -> Task:
-    """Add `task` under its name; a name already taken is refused."""
+def _check(task: Task) -> None:
     if not isinstance(task, Task):
         raise ValueError(f"a task must be a Task, got {task!r}")
-    if task.name in _TASKS:
-        raise ValueError(f"a task named {task.name!r} is registered already")
-    _TASKS[task.name] = task
-    return task
 
 
-def unregister(name: str) -> None:
-    """Remove a task (for tests that register their own)."""
-    get(name)
-    del _TASKS[name]
-
-
-def get(name: str) -> Task:
-    if name not in _TASKS:
-        raise ValueError(f"unknown task {name!r}: choose one of {', '.join(_TASKS)}")
-    return _TASKS[name]
-
-
-def names() -> tuple[str, ...]:
-    return tuple(_TASKS)
+TASKS: Registry[Task] = Registry("task", _check)
+register, unregister, get, names = TASKS.register, TASKS.unregister, TASKS.get, TASKS.names
 
 
 def by_gym_id(gym_id: str) -> Task:
-    for task in _TASKS.values():
+    for task in TASKS:
         if task.gym_id == gym_id:
             return task
-    ids = ", ".join(t.gym_id for t in _TASKS.values())
+    ids = ", ".join(t.gym_id for t in TASKS)
     raise ValueError(f"unknown environment id {gym_id!r}: choose one of {ids}")
 
 
 def goal_bound() -> float:
     """|x|, |y| of every goal of every registered task: one bound for all, so that a policy's
     observation space is the same on any task."""
-    return max(task.goal_bound for task in _TASKS.values())
+    return max(task.goal_bound for task in TASKS)

@@ -11,6 +11,7 @@ import pytest
 from marxbot_mj.expert.config import ExpertConfig
 from marxbot_mj.expert.near_goal import NearGoalConfig
 from marxbot_mj.world import constants as C
+from marxbot_mj.world import stations
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -42,3 +43,13 @@ def test_no_module_defines_a_near_goal_radius_of_its_own():
                     if "NEAR_GOAL" in name or "RELABEL" in name:
                         found.append(f"{path.relative_to(ROOT)}: {name}")
     assert found == []
+
+
+def test_the_goal_is_set_from_the_station_s_shape():
+    # The paper's 0.3048 m bounding radius is the reference station's farthest corner, read
+    # from its MJCF (hypot(0.23, 0.20) = 0.30480 m); the Task 1 goal lies a robot radius past it.
+    for name in stations.names():
+        assert stations.get(name).bounding_radius == pytest.approx(
+            C.STATION_BOUNDING_RADIUS, abs=1e-5
+        )
+    assert C.FIXED_GOAL[0] == C.STATION_BOUNDING_RADIUS + C.ROBOT_RADIUS

@@ -88,6 +88,13 @@ class Station:
         return np.array([part.box for part in self.parts])  # (3, 4), in C.STATION_GEOMS order
 
     @property
+    def bounding_radius(self) -> float:
+        """m from the station's origin to its farthest corner: the paper's 0.3048 m, from which
+        the Task 1 goal and the Task 2 ring are set (`constants`, tied by a test)."""
+        corners = self.boxes[:, [[0, 2], [0, 3], [1, 2], [1, 3]]]  # (3, 4, 2) x, y pairs
+        return float(np.hypot(corners[..., 0], corners[..., 1]).max())
+
+    @property
     def colours(self) -> np.ndarray:
         return np.array([part.rgb for part in self.parts])  # (3, 3) in [0, 1]
 

@@ -227,7 +227,7 @@ def _describe(preset, training) -> str:
         what += f", goal joins at {model.goal_join}"
     if config.turn_scans:
         what += ", trained on turned scans"
-    if model.estimate_turns > 1:
+    if model.estimates_pose and model.estimate_turns > 1:
         what += f", estimate averaged over {model.estimate_turns} turns"
     rounds = f", {training.dagger_rounds} DAgger rounds" if training.dagger_rounds else ""
     return f"{what}, seed {config.seed}{rounds}"

@@ -76,14 +76,29 @@ def _section(parser: argparse.ArgumentParser, group: str | None):
     return titles[GROUPS[group]]
 
 
+def _variants(cls: type) -> tuple[type, ...]:
+    """The classes whose fields make one config's options (a config with `option_variants`,
+    as ModelConfig and PoseNetConfig: one set of options, the class chosen by their values)."""
+    return cls.option_variants() if hasattr(cls, "option_variants") else (cls,)
+
+
+def _fields(cls: type) -> list[tuple[dataclasses.Field, Any]]:
+    """(field, annotation) of every variant of `cls`, each name once."""
+    out: dict[str, tuple[dataclasses.Field, Any]] = {}
+    for variant in _variants(cls):
+        hints = typing.get_type_hints(variant)
+        for f in dataclasses.fields(variant):
+            out.setdefault(f.name, (f, hints[f.name]))
+    return list(out.values())
+
+
 def add_options(parser: argparse.ArgumentParser, cls: type, exclude: tuple[str, ...] = ()) -> None:
-    """Add an option for every field of dataclass `cls` (recursively) but those in `exclude`,
-    each in the `--help` section its metadata 'group' names."""
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
+    """Add an option for every field of dataclass `cls` (recursively, and of its variants) but
+    those in `exclude`, each in the `--help` section its metadata 'group' names."""
+    for f, hint in _fields(cls):
         if f.name in exclude:
             continue
-        kind, optional = scalar_type(hints[f.name])
+        kind, optional = scalar_type(hint)
         if dataclasses.is_dataclass(kind):
             add_options(parser, kind, exclude)
             continue
@@ -127,13 +142,12 @@ def _default(f: dataclasses.Field) -> Any:
 def build(cls: type, args: argparse.Namespace, **fixed: Any) -> Any:
     """An instance of dataclass `cls` from parsed `args` (nested dataclasses too); `fixed`
     fields are given, not parsed. Invalid values raise the dataclass's own ValueError."""
-    hints = typing.get_type_hints(cls)
     values = {}
-    for f in dataclasses.fields(cls):
+    for f, hint in _fields(cls):
         if f.name in fixed:
             values[f.name] = fixed[f.name]
             continue
-        kind, _ = scalar_type(hints[f.name])
+        kind, _ = scalar_type(hint)
         if dataclasses.is_dataclass(kind):
             values[f.name] = build(kind, args)
         elif hasattr(args, f.name):
@@ -143,7 +157,7 @@ def build(cls: type, args: argparse.Namespace, **fixed: Any) -> Any:
             elif _tuple_of(kind) is not None and value is not None:
                 value = tuple(value)
             values[f.name] = value
-    return cls(**values)
+    return cls.from_options(values) if hasattr(cls, "from_options") else cls(**values)
 
 
 def build_or_exit(parser: argparse.ArgumentParser, cls: type, args: argparse.Namespace, **fixed):
@@ -161,9 +175,10 @@ def flags_of(instance: Any, *, keep: tuple[str, ...] = ()) -> list[str]:
     """The command-line options that rebuild dataclass `instance` (recursively): every field
     that differs from its default, and those named in `keep` whatever their value."""
     out: list[str] = []
-    hints = typing.get_type_hints(type(instance))
-    for f in dataclasses.fields(instance):
-        value, kind = getattr(instance, f.name), scalar_type(hints[f.name])[0]
+    for f, hint in _fields(type(instance)):  # defaults as the options have them
+        if not hasattr(instance, f.name):  # another variant's field
+            continue
+        value, kind = getattr(instance, f.name), scalar_type(hint)[0]
         if dataclasses.is_dataclass(kind):
             out += flags_of(value, keep=keep)
             continue

@@ -11,7 +11,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from training.net import cpu_conv, pose_net
 from training.net import scan_net as models
 from training.net.build import build_model, forward_macs, parameter_count, training_flops
-from training.net.config import NETWORKS, ModelConfig
+from training.net.config import NETWORKS, ModelConfig, PoseNetConfig
 
 CONFIGS = NETWORKS  # the presets' networks
 
@@ -300,7 +300,7 @@ def test_a_pose_network_given_turns_sees_turned_scans_and_answers_in_the_unturne
 
 
 def test_estimate_turns_averages_the_estimates_of_quarter_turned_scans_when_driving():
-    config = ModelConfig("maxpool", goal_conditioned=True, goal_join="pose", estimate_turns=4)
+    config = PoseNetConfig("maxpool", estimate_turns=4)
     assert config.name.endswith("+turns4") and config.to_dict()["estimate_turns"] == 4
     model = build_model(config).eval()
     single = build_model(CONFIGS["task2@pose"]).eval()
@@ -323,6 +323,12 @@ def test_estimate_turns_averages_the_estimates_of_quarter_turned_scans_when_driv
     assert not hasattr(build_model(CONFIGS["maxpool"]), "estimate")  # the paper's: no pose
     for bad in (0, 7, 181, 2.0):
         with pytest.raises(ValueError, match="estimate_turns"):
-            ModelConfig("maxpool", goal_conditioned=True, goal_join="pose", estimate_turns=bad)
-    with pytest.raises(ValueError, match="--goal-join pose"):
-        ModelConfig("maxpool", estimate_turns=4)
+            PoseNetConfig("maxpool", estimate_turns=bad)
+    with pytest.raises(ValueError, match="--goal-join pose"):  # the options of the other class
+        ModelConfig.from_options({"arch": "maxpool", "estimate_turns": 4})
+    with pytest.raises(ValueError, match="is a PoseNetConfig"):
+        ModelConfig("maxpool", goal_conditioned=True, goal_join="pose")
+    pose = ModelConfig.from_options({"arch": "maxpool", "goal_conditioned": True,
+                                     "goal_join": "pose", "estimate_turns": 4})  # fmt: skip
+    assert pose == PoseNetConfig("maxpool", estimate_turns=4)
+    assert ModelConfig.from_dict(pose.to_dict()) == pose

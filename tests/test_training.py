@@ -30,7 +30,7 @@ from training.fit.targets import TargetScale
 from training.fit.train import TrainingError, train
 from training.net.build import build_model
 from training.net.checkpoint import CheckpointError, load_checkpoint, load_model
-from training.net.config import NETWORKS, ModelConfig
+from training.net.config import NETWORKS, ModelConfig, PoseNetConfig
 from training.net.scan_net import ScanNet
 from training.stages.policy import NetworkPolicy
 from training.studies import bench
@@ -134,7 +134,6 @@ def test_training_learns_and_writes_its_run_folder(tmp_path, dataset):
         "goal_join": "fc1",
         "scan_input": "distance",
         "colour_from": 0.0,
-        "estimate_turns": 1,
         "schema": 2,
     }
     metrics = json.loads((out / "metrics.json").read_text())
@@ -152,7 +151,7 @@ def test_the_pose_network_learns_where_the_station_is(tmp_path):
     # The synthetic scans show the station as a blob at the robot's (bearing, range); the pose
     # loss teaches the network to locate it, and the command is learned through that estimate.
     ring = write_synthetic_dataset(tmp_path / "ring", runs=60, steps_per_run=16, task="ring_goal")
-    model = ModelConfig("maxpool", goal_conditioned=True, goal_join="pose")
+    model = PoseNetConfig("maxpool")
     config = _config(model=model, max_epochs=6, lr=3e-3)
     assert config.to_dict()["pose_weight"] == 100.0 and _reads_schema_1(_config(), "pose_weight")
     path = train(config, ring.path, tmp_path / "run", progress=False, log=lambda _: None)
@@ -196,7 +195,7 @@ def test_a_pose_network_learns_the_station_from_turned_scans(tmp_path, monkeypat
     # --turn-scans: each sample seen at a random heading, its estimate turned back; it must
     # still locate the station (a wrong turn back would teach it noise).
     ring = write_synthetic_dataset(tmp_path / "ring", runs=60, steps_per_run=16, task="ring_goal")
-    model = ModelConfig("maxpool", goal_conditioned=True, goal_join="pose")
+    model = PoseNetConfig("maxpool")
     config = _config(model=model, max_epochs=6, lr=3e-3, turn_scans=True, control_epochs=1)
     assert _reads_schema_1(_config(model=model), "turn_scans")
     seen, plain = [], ScanNet.training_output
@@ -230,7 +229,7 @@ def test_the_control_head_refits_to_commands_of_the_true_poses():
     from training.net.pose_net import robot_frame
 
     torch.manual_seed(0)
-    model = build_model(ModelConfig("maxpool", goal_conditioned=True, goal_join="pose"))
+    model = build_model(PoseNetConfig("maxpool"))
     angle = torch.rand(512) * 6.28
     station = torch.stack([torch.randn(512), torch.randn(512), angle.cos(), angle.sin()], 1)
     goal = torch.cat([torch.randn(512, 2), torch.ones(512, 1), torch.zeros(512, 1)], 1)

@@ -133,24 +133,15 @@ class ModelConfig:
                   "paper)", "low": 0, "below": C.SCAN_RANGE,
                   "what": "a distance (m; the scanner's range; 0: colour everywhere)"},
     )  # fmt: skip
-    estimate_turns: int = field(
-        default=1,
-        metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
-                  "when driving, average its estimate over this many copies of the scan turned "
-                  "evenly round, each turned back (ours: 4, quarter turns; 1: the scan as it "
-                  "is); their errors differ, so the mean is finer", "low": 1, "group": "pose",
-                  "what": _TURNS},
-    )  # fmt: skip
 
     def __post_init__(self) -> None:
         validate(self)
-        turns = self.estimate_turns
-        if C.SCAN_RAYS % turns:
-            raise ValueError(f"estimate_turns must be {_TURNS}, got {turns!r}")
-        if turns > 1 and not self.estimates_pose:
+        pose = self.goal_conditioned and self.goal_join == "pose"
+        if pose != isinstance(self, PoseNetConfig):
             raise ValueError(
-                "estimate_turns averages the station's estimate, so it needs a network that "
-                "estimates it: add --goal-conditioned --goal-join pose, or drop --estimate-turns"
+                "a network whose goal joins through the station's pose estimate is a "
+                "PoseNetConfig (training.net.config), and a PoseNetConfig's goal joins so: "
+                "--goal-conditioned --goal-join pose"
             )
 
     @property
@@ -162,7 +153,6 @@ class ModelConfig:
             + (f"@{self.goal_join}" if self.goal_conditioned and self.goal_join != "fc1" else "")
             + ("+inverse" if self.scan_input == "inverse" else "")
             + (f"+colour{self.colour_from:g}" if self.colour_from else "")
-            + (f"+turns{self.estimate_turns}" if self.estimate_turns > 1 else "")
         )
 
     @property
@@ -173,7 +163,7 @@ class ModelConfig:
     @property
     def estimates_pose(self) -> bool:
         """Whether the network estimates the station's pose (and is trained against it)."""
-        return self.goal_conditioned and self.goal_join == "pose"
+        return False
 
     def to_dict(self) -> dict[str, Any]:
         """Every field, and the schema they are written in (`from_dict` reads older ones)."""
@@ -186,6 +176,8 @@ class ModelConfig:
         its default."""
         data = dict(data)
         read_schema(data, "model")
+        if data.get("goal_join") == "pose" and not issubclass(cls, PoseNetConfig):
+            return PoseNetConfig.from_dict(data)
         kind = architecture(data.get("arch", "baseline")).config
         if kind is not cls and issubclass(kind, cls):
             return kind.from_dict(data)
@@ -193,6 +185,59 @@ class ModelConfig:
         if unknown:
             raise ValueError(f"unknown model config keys {sorted(unknown)}")
         return cls(**data)
+
+    @classmethod
+    def option_variants(cls) -> tuple[type, ...]:
+        """The config classes whose fields the command line offers as one set of options."""
+        return (ModelConfig, PoseNetConfig)
+
+    @classmethod
+    def from_options(cls, values: dict[str, Any]) -> ModelConfig:
+        """The config the command line's options describe: a PoseNetConfig where the goal joins
+        through the pose estimate, else a ModelConfig (refusing the pose network's options)."""
+        pose = values.get("goal_conditioned") and values.get("goal_join") == "pose"
+        if not pose and values.get("estimate_turns", 1) != 1:
+            raise ValueError(
+                "estimate_turns averages the station's estimate, so it needs a network that "
+                "estimates it: add --goal-conditioned --goal-join pose, or drop --estimate-turns"
+            )
+        kind = PoseNetConfig if pose else ModelConfig
+        return kind(**{k: v for k, v in values.items() if k in kind.__dataclass_fields__})
+
+
+@dataclass(frozen=True)
+class PoseNetConfig(ModelConfig):
+    """Ours for Task 2 (`training.net.pose_net.PoseNet`): the paper's trunk estimates the
+    station's pose; the goal, turned into the robot frame with it, drives a control MLP."""
+
+    goal_conditioned: bool = field(
+        default=True, metadata={"help": "the goal pose joins fc1's input (Task 2's network)"}
+    )
+    goal_join: str = field(
+        default="pose", metadata=dict(ModelConfig.__dataclass_fields__["goal_join"].metadata)
+    )
+    estimate_turns: int = field(
+        default=1,
+        metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
+                  "when driving, average its estimate over this many copies of the scan turned "
+                  "evenly round, each turned back (ours: 4, quarter turns; 1: the scan as it "
+                  "is); their errors differ, so the mean is finer", "low": 1, "group": "pose",
+                  "what": _TURNS},
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if C.SCAN_RAYS % self.estimate_turns:
+            raise ValueError(f"estimate_turns must be {_TURNS}, got {self.estimate_turns!r}")
+
+    @property
+    def name(self) -> str:
+        turns = f"+turns{self.estimate_turns}" if self.estimate_turns > 1 else ""
+        return super().name + turns
+
+    @property
+    def estimates_pose(self) -> bool:
+        return True
 
 
 for _name, _help in zip(
@@ -223,5 +268,5 @@ NETWORKS = {
     "maxpool": ModelConfig("maxpool"),
     "maxpool+dropout": ModelConfig("maxpool", dropout=0.5),
     "task2": ModelConfig("maxpool", dropout=0.5, goal_conditioned=True),
-    "task2@pose": ModelConfig("maxpool", goal_conditioned=True, goal_join="pose"),
+    "task2@pose": PoseNetConfig("maxpool"),
 }

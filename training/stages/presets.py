@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +12,7 @@ from marxbot_mj.episode import tasks
 from marxbot_mj.episode.rules import EpisodeConfig
 from marxbot_mj.episode.runs import DEMO_POSES
 from training.fit.config import RECIPES, TrainConfig
-from training.net.config import NETWORKS, ModelConfig
+from training.net.config import NETWORKS, ModelConfig, PoseNetConfig
 
 DEFAULT_OUT = Path("logs/experiments")
 DEFAULT_DATA = Path("logs/datasets")
@@ -197,7 +197,9 @@ OURS = ModelConfig("maxpool", scan_input="inverse")
 # Our Task 2 controller (docs/results/README.md, Task 2): it estimates the station's pose,
 # learns from the replanning expert on turned scans, and drives on four turns' estimate.
 _TASK2_OURS = {
-    "model": replace(OURS, goal_conditioned=True, goal_join="pose", estimate_turns=4),
+    "model": PoseNetConfig(
+        **{**asdict(OURS), "goal_join": "pose", "goal_conditioned": True}, estimate_turns=4
+    ),
     "episode": replace(RING_GOALS, expert="replanning"),
     "train": {"turn_scans": True},
 }

@@ -193,7 +193,7 @@ def _turns(model: ModelConfig, train: dict) -> list[str]:
     parts = []
     if train.get("turn_scans"):
         parts.append("trained on every scan turned by a random number of rays (`--turn-scans`)")
-    if model.estimate_turns > 1:
+    if model.estimates_pose and model.estimate_turns > 1:
         parts.append(
             f"drives on its station estimate averaged over {model.estimate_turns} copies of "
             "the scan turned evenly round (`--estimate-turns`)"

@@ -64,6 +64,14 @@ def test_missing_file_is_a_clear_error(tmp_path):
         load_checkpoint(tmp_path / "nothing")
 
 
+def test_a_file_that_is_no_run_is_refused_without_suggesting_it_as_a_run_folder(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text("# notes\n")
+    with pytest.raises(CheckpointError, match="README.md is a file, not a training run") as error:
+        load_checkpoint(readme)
+    assert "--out " + str(readme) not in str(error.value)
+
+
 @pytest.mark.parametrize("damage", ["truncate", "flip", "garbage"])
 def test_damaged_file_is_refused(tmp_path, damage):
     path, _, _, _ = _saved(tmp_path)

@@ -140,8 +140,10 @@ def test_commands_are_refused_unless_finite_and_clipped_otherwise():
     np.testing.assert_array_equal(
         E.apply_command(command, config, rows, [None, None]), [[0.3, -0.3], [0.1, 0.2]]
     )
-    with pytest.raises(ValueError, match=r"must be finite wheel speeds of shape \(2, 2\)"):
+    with pytest.raises(ValueError, match=r"must be finite wheel speeds .*slot 0 gave \[nan, 0.0\]"):
         E.apply_command(np.array([[np.nan, 0.0], [0.0, 0.0]]), config, rows, [None, None])
+    with pytest.raises(ValueError, match=r"of shape \(2, 2\) .*got shape \(1, 2\)"):
+        E.apply_command(np.array([[0.1, 0.0]]), config, rows, [None, None])
     # an empty slot's command is ignored, whatever it holds
     E.apply_command(np.array([[np.nan, 0.0], [0.0, 0.0]]), config, rows[1:], [None, None])
 

@@ -166,10 +166,16 @@ def apply_command(
     row multiplied by (1 + U(-1, 1) * wheel_noise) drawn from its own generator."""
     command = np.asarray(command, np.float64)
     n = len(wheel_rngs)
-    if command.shape != (n, 2) or not np.all(np.isfinite(command[rows])):
+    if command.shape != (n, 2):
         raise ValueError(
-            f"{what} must be finite wheel speeds of shape ({n}, 2) (left, right in m/s), "
-            f"got shape {command.shape}"
+            f"{what} must be wheel speeds of shape ({n}, 2) (left, right in m/s for each of "
+            f"{n} runs), got shape {command.shape}"
+        )
+    bad = [i for i in rows if not np.all(np.isfinite(command[i]))]
+    if bad:
+        raise ValueError(
+            f"{what} must be finite wheel speeds (left, right in m/s): run slot {bad[0]} gave "
+            f"{command[bad[0]].tolist()}"
         )
     command = np.clip(command, -C.MAX_WHEEL_SPEED, C.MAX_WHEEL_SPEED)
     if not config.wheel_noise:

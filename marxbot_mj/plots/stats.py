@@ -74,4 +74,4 @@ def describe(ds: Dataset) -> str:
 
 def reached_text(ds: Dataset) -> str:
     reached = int(ds.runs["reached"].sum())
-    return f"{reached} of {ds.num_runs} reached the goal"
+    return f"{reached} of {ds.num_runs} reached the goal within 1 mm / 0.5°"

@@ -108,6 +108,12 @@ def save_checkpoint(
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
+    given = Path(path)
+    if given.is_file() and given.suffix != ".safetensors":
+        raise CheckpointError(
+            f"{given} is a file, not a training run: pass the folder `marxbot-mj train --out DIR` "
+            "wrote (or its checkpoint.safetensors), or a released one under models/"
+        )
     path = checkpoint_path(path)
     if not path.is_file():
         raise CheckpointError(

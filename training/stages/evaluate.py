@@ -160,9 +160,9 @@ def format_metrics(metrics: dict[str, Any]) -> str:
         scores = m["command_vs_expert_along_own_trajectory"]
         rows.append(
             f"{who:8s} success {m['success_strict']:6.1%} strict (1 mm, 0.5°), "
-            f"{m['success_docking']:6.1%} docking (2 cm, 5°); final error median "
-            f"{pos['median'] * 100:.1f} cm / {head['median']:.3f} rad "
-            f"(p90 {pos['p90'] * 100:.1f} cm); "
+            f"{m['success_docking']:6.1%} docking (2 cm, 5°); median final error "
+            f"{pos['median'] * 100:.2f} cm / {head['median']:.3f} rad "
+            f"(p90 {pos['p90'] * 100:.2f} cm); "
             f"touched station {m['station_contact_fraction']:.1%}; R² vs expert along own "
             f"trajectory: linear {scores['r2_linear']:.3f}, angular {scores['r2_angular']:.3f}"
         )

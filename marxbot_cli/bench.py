@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from marxbot_cli.options import HelpFormatter, add_options, build_or_exit
-from marxbot_mj.episode.rules import EXPERTS
+from marxbot_mj.expert import registry as experts
 from training.fit.config import TARGETS
 from training.stages.presets import PAPER_LABELS
 
@@ -30,7 +30,7 @@ class GenerateBench:
     expert: str | None = field(
         default=None,
         metadata={"help": "the expert to generate with; default: the episode's default",
-                  "choices": EXPERTS},
+                  "choices": experts.names},
     )  # fmt: skip
 
     def __post_init__(self) -> None:
@@ -67,7 +67,8 @@ class QualityBench:
     expert: str = field(
         default=PAPER_LABELS["expert"],
         metadata={"help": "who demonstrates: the paper's law, whose labels the paper's R² was "
-                  "measured on, or one of ours (smooth: our demonstrations)", "choices": EXPERTS},
+                  "measured on, or one of ours (smooth: our demonstrations)",
+                  "choices": experts.names},
     )  # fmt: skip
     target: str = field(
         default=PAPER_LABELS["target"],

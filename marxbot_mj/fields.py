@@ -31,11 +31,6 @@ from typing import Any
 import numpy as np
 
 
-def number(help: str, **rules: Any) -> dict[str, Any]:
-    """Metadata of a numeric field: `number("...", low=0, below=1, what="a fraction")`."""
-    return {"help": help, **rules}
-
-
 def choices(meta: Mapping[str, Any]) -> tuple | None:
     """The values a field allows now (None: any)."""
     allowed = meta.get("choices")

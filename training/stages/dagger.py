@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from marxbot_mj.data.dataset import Dataset, DatasetError
-from marxbot_mj.episode.rules import MEMORY_EXPERTS
 from marxbot_mj.episode.runs import GenerateConfig
+from marxbot_mj.expert import registry as experts
 from marxbot_mj.runner.generate import generate
 from marxbot_mj.runner.mixture import MixturePolicy
 from training.fit.config import TrainConfig
@@ -94,8 +94,9 @@ def _labels_need_memory(config: DaggerConfig) -> bool:
     memoryless expert's."""
     train = config.train
     refit = train.model.estimates_pose and train.control_epochs > 0
-    memoryless = train.control_expert not in (*MEMORY_EXPERTS, "recorded")
-    return config.episode.expert in MEMORY_EXPERTS and not (refit and memoryless)
+    control = train.control_expert
+    memoryless = control != "recorded" and experts.get(control).memory is None
+    return experts.get(config.episode.expert).memory is not None and not (refit and memoryless)
 
 
 def _check_round_zero(path: Path, run_set: GenerateConfig) -> None:
@@ -146,7 +147,7 @@ def run_dagger(
     if round_zero is None and first and Path(first["data"]).resolve() != own.resolve():
         round_zero = first["data"]  # the dataset given when the run began
     if config.rounds and _labels_need_memory(config):
-        why = MEMORY_EXPERTS[config.episode.expert]
+        why = experts.get(config.episode.expert).memory
         log(f"warning: the '{config.episode.expert}' expert's command depends on its memory "
             f"({why}), which relabelled states do not carry; DAgger with it collapsed in our "
             "runs (docs/TRAINING.md): consider --expert steady")  # fmt: skip

@@ -19,7 +19,11 @@ from training.stages.presets import DEFAULT_DATA, DEFAULT_OUT, PRESETS
 class TrainCommand:
     data: Path = field(metadata={"help": "dataset folder (marxbot-mj generate --out)"})
     out: Path = field(metadata={"help": "run folder; an unfinished run there is resumed"})
-    overwrite: bool = field(default=False, metadata={"help": "start afresh instead of resuming"})
+    overwrite: bool = field(
+        default=False,
+        metadata={"help": "start afresh instead of resuming (only the files the earlier run "
+                  "wrote are removed)"},
+    )  # fmt: skip
     progress: bool = field(default=True, metadata={"help": "show a progress bar"})
 
 
@@ -28,6 +32,11 @@ class EvaluateCommand:
     model: Path = field(metadata={"help": "a run folder written by `train` (or its checkpoint)"})
     out: Path = field(metadata={"help": "folder for the runs, metrics, figures and recordings"})
     threads: int = field(default=0, metadata={"help": "simulation threads; 0: all cores"})
+    overwrite: bool = field(
+        default=False,
+        metadata={"help": "replace an earlier evaluation in --out (only the files it wrote) "
+                  "instead of reusing its finished run sets"},
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -83,6 +92,10 @@ class ReleaseCommand:
     eval: Path = field(metadata={"help": "its evaluation folder (marxbot-mj evaluate --out)"})
     out: Path = field(metadata={"help": "the released controller's folder, e.g. models/NAME"})
     name: str = field(metadata={"help": "the controller's name, for its model card"})
+    overwrite: bool = field(
+        default=False,
+        metadata={"help": "replace an earlier release in --out (only the files it wrote)"},
+    )
     seed_evals: str = field(
         default="",
         metadata={"help": "comma-separated evaluation folders of the same recipe's other "
@@ -194,7 +207,7 @@ def _release(command: ReleaseCommand) -> int:
     )
     others = [Path(p) / "metrics.json" for p in command.seed_evals.split(",") if p]
     out = release(command.train, command.eval / "metrics.json", command.out, name=command.name,
-                  reproduce=build, seed_metrics=others)  # fmt: skip
+                  reproduce=build, seed_metrics=others, overwrite=command.overwrite)  # fmt: skip
     size = (out / "checkpoint.safetensors").stat().st_size / 1e6
     print(f"released {command.name} to {out}/ ({size:.1f} MB)")
     return 0
@@ -205,7 +218,10 @@ def _evaluate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
     config = build_or_exit(parser, EvaluateConfig, args)
     command = build_or_exit(parser, EvaluateCommand, args)
-    metrics = evaluate(command.model, command.out, config, threads=thread_count(command.threads))
+    metrics = evaluate(
+        command.model, command.out, config, threads=thread_count(command.threads),
+        overwrite=command.overwrite,
+    )  # fmt: skip
     print(format_metrics(metrics))
     print(f"metrics: {command.out / 'metrics.json'}; figures: {command.out / 'figures'}/")
     if metrics.get("recordings"):

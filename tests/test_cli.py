@@ -149,7 +149,7 @@ def test_simulation_commands_run_without_torch(argv, tmp_path):
         [sys.executable, "-c", _NO_TORCH, *argv], capture_output=True, text=True, timeout=300
     )
     if argv[0] == "view":  # no such file: a clear one-line error, not an ImportError
-        assert result.returncode == 1 and "is not a .rrd recording" in result.stderr
+        assert result.returncode == 2 and "view: error:" in result.stderr
     else:
         assert result.returncode == 0, result.stderr
     assert "ImportError" not in result.stderr and "torch" not in result.stderr

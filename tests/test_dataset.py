@@ -17,7 +17,6 @@ import zarr
 
 import marxbot_mj.data.commit as commit_module
 import marxbot_mj.data.dataset as dataset_module
-import marxbot_mj.data.writer as writer_module
 from marxbot_mj.data.dataset import (
     OWN_FILES,
     RUN_KEYS,
@@ -27,6 +26,7 @@ from marxbot_mj.data.dataset import (
     DatasetError,
     check_dataset,
 )
+from marxbot_mj.data.output import OutputError
 from marxbot_mj.data.writer import DatasetWriter
 
 ATTRS = {"config": {"task": "fixed_goal", "station": "mono", "runs": 240, "seed": 7}}
@@ -366,7 +366,7 @@ def test_edited_attributes_are_refused(copy):
 
 def test_changed_bytes_that_still_decode_are_found_by_verify(copy):
     zarr.open_group(store(copy), mode="r+")["data/applied_command"][75] = [9.0, 9.0]
-    dataset = Dataset.open(copy)  # the layout is fine: only the checksums see it
+    dataset = Dataset.open(copy, verify=False)  # the layout is fine: only the checksums see it
     assert dataset.steps(keys=["applied_command"])["applied_command"][75].tolist() == [9.0, 9.0]
     with pytest.raises(DatasetDamaged) as caught:
         dataset.verify()
@@ -374,7 +374,7 @@ def test_changed_bytes_that_still_decode_are_found_by_verify(copy):
     assert problem.where == "data/applied_command"
     assert "block 0 (rows 0-" in problem.message and "does not match its sha256" in problem.message
     with pytest.raises(DatasetDamaged, match="data/applied_command"):
-        Dataset.open(copy, verify=True)
+        Dataset.open(copy)  # every reader verifies by default
 
 
 @pytest.mark.parametrize("offset", [3, 20, 1000, -1])  # blosc header, data start, inside, end
@@ -404,7 +404,7 @@ def test_a_chunk_that_does_not_decode_is_a_clear_error_when_read(copy):
     chunk = store(copy) / "data" / "scan_distance" / "c" / "1" / "0"
     data = chunk.read_bytes()
     chunk.write_bytes(data[:16] + bytes(64) + data[80:])  # block offsets zeroed, size kept
-    dataset = Dataset.open(copy)  # the files are all there, of the right sizes
+    dataset = Dataset.open(copy, verify=False)  # the files are all there, right sizes
     with pytest.raises(DatasetDamaged) as caught:
         dataset.steps(keys=["scan_distance"])  # training reads it: no blosc traceback
     (problem,) = caught.value.problems
@@ -467,9 +467,11 @@ def test_overwrite_refuses_to_delete_a_store_that_is_not_ours(tmp_path, copy, ki
     else:
         foreign.symlink_to(store(copy), target_is_directory=True)
     before = sorted(p.name for p in foreign.iterdir())
-    with pytest.raises(DatasetError, match="not a marxbot-mj dataset.*refusing to delete it"):
-        DatasetWriter(folder, ATTRS, overwrite=True)
+    for overwrite in (False, True):
+        with pytest.raises(OutputError, match="holds files that `marxbot-mj generate` did not"):
+            DatasetWriter(folder, ATTRS, overwrite=overwrite)
     assert sorted(p.name for p in foreign.iterdir()) == before
+    assert sorted(p.name for p in folder.iterdir()) == ["dataset.zarr"]  # no lock, no manifest
 
 
 def test_overwrite_replaces_our_dataset(copy):
@@ -478,21 +480,20 @@ def test_overwrite_replaces_our_dataset(copy):
 
 
 def test_an_interrupted_overwrite_can_be_overwritten_again(copy, monkeypatch):
-    original = shutil.rmtree
-    removed = []
+    original, removed = os.unlink, []
 
-    def rmtree(path, *args, **kwargs):
+    def unlink(path, *args, **kwargs):
         removed.append(path)
-        if len(removed) == 2:
+        if len(removed) == 3:
             raise OSError("killed while deleting")
         return original(path, *args, **kwargs)
 
-    monkeypatch.setattr(writer_module.shutil, "rmtree", rmtree)
+    monkeypatch.setattr(os, "unlink", unlink)
     with pytest.raises(OSError, match="killed"):
         DatasetWriter(copy, ATTRS, overwrite=True)
     monkeypatch.undo()
-    assert (store(copy) / "zarr.json").exists()  # the marker goes last: still ours
-    DatasetWriter(copy, ATTRS, overwrite=True)
+    assert len(removed) == 3 and (copy / "manifest.json").exists()  # still ours
+    DatasetWriter(copy, ATTRS, overwrite=True).close()
     assert Dataset.open(copy).num_runs == 0
 
 
@@ -500,7 +501,7 @@ def test_a_folder_with_a_summary_and_foreign_files_is_refused_naming_them(tmp_pa
     for name in ("summary.json", "notes.txt", "results.csv"):
         (tmp_path / name).write_text("keep")
     for overwrite in (False, True):
-        with pytest.raises(DatasetError, match=r"holds notes.txt, results.csv, which marxbot-mj"):
+        with pytest.raises(OutputError, match=r"did not write \(notes.txt, results.csv, summ"):
             DatasetWriter(tmp_path, ATTRS, overwrite=overwrite)
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "notes.txt",
@@ -509,34 +510,40 @@ def test_a_folder_with_a_summary_and_foreign_files_is_refused_naming_them(tmp_pa
     ]
 
 
-def test_a_dataset_folder_with_a_foreign_file_is_not_resumed_into(copy):
+def test_a_users_file_in_a_dataset_folder_is_kept_through_resume_and_overwrite(copy):
     (copy / "notes.txt").write_text("mine")
-    with pytest.raises(DatasetError, match="holds notes.txt"):
-        DatasetWriter(copy, ATTRS)
+    DatasetWriter(copy, ATTRS).close()  # resumed: the manifest says the folder is ours
+    DatasetWriter(copy, ATTRS, overwrite=True).close()
+    assert (copy / "notes.txt").read_text() == "mine"
+    assert not (copy / "dataset.zarr" / "data").exists() or Dataset.open(copy).num_runs == 0
 
 
-def test_a_folder_holding_only_our_files_receives_a_dataset(tmp_path):
+def test_a_folder_of_our_names_without_a_manifest_is_refused(tmp_path):
     (tmp_path / "summary.json").write_text("{}")
     (tmp_path / "figures").mkdir()
     (tmp_path / "figures" / "old.png").write_bytes(b"png")
-    (tmp_path / "recordings").mkdir()
-    write(tmp_path, blocks=(3,))
-    assert Dataset.open(tmp_path).num_runs == 3
+    with pytest.raises(OutputError, match="did not write"):
+        write(tmp_path, blocks=(3,))
+    assert (tmp_path / "figures" / "old.png").read_bytes() == b"png"
+    write(tmp_path / "new", blocks=(3,))  # the positive control: a new folder receives it
+    assert Dataset.open(tmp_path / "new").num_runs == 3
 
 
 def test_our_file_list_names_what_our_commands_write():
-    from marxbot_mj.data.commit import LOCK_NAME
+    from marxbot_mj.data.output import LOCK_NAME, MANIFEST_NAME
     from marxbot_mj.data.pending import FOLDER
     from marxbot_mj.plots import FIGURES_DIR
     from marxbot_mj.recording import RECORDINGS_DIR
 
-    own = {"dataset.zarr", "summary.json", FIGURES_DIR, RECORDINGS_DIR, FOLDER, LOCK_NAME}
+    own = {"dataset.zarr", "summary.json", FIGURES_DIR, RECORDINGS_DIR, FOLDER}
+    own |= {LOCK_NAME, MANIFEST_NAME}
     assert own == set(OWN_FILES)
 
 
 def test_a_second_writer_of_a_folder_is_refused_until_the_first_is_done(tmp_path):
     first = write(tmp_path, blocks=(2,), finish=False)
-    with pytest.raises(DatasetError, match=rf"being written by process {os.getpid()}.*resume"):
+    held = rf"being written by process {os.getpid()} \(`.*`\): wait"
+    with pytest.raises(OutputError, match=held):
         DatasetWriter(tmp_path, ATTRS)
     first.append(*make_runs(2, 1))  # the refusal touched nothing of the first's
     first.finish({"runs": 3})

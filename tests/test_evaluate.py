@@ -207,9 +207,14 @@ def test_a_released_controller_is_small_loads_and_rebuilds_from_its_card(
     assert "marxbot-mj evaluate --model logs/train/run --runs 6 --seed 1" in card
     again = evaluate(folder, tmp_path / "again", EvaluateConfig(runs=6, demos=False))
     assert again["learned"]["runs"] == 6  # evaluate loads the folder
+    capsys.readouterr()
+    assert main([*argv, "--out", str(folder), "--name", "x"]) == 2  # a release is there
+    assert "pass --overwrite" in capsys.readouterr().err
     (folder / "notes.txt").write_text("mine")
-    assert main([*argv, "--out", str(folder), "--name", "x"]) == 2
-    assert "holds other files" in capsys.readouterr().err
+    assert main([*argv, "--out", str(folder), "--name", "x", "--overwrite"]) == 0
+    assert (folder / "notes.txt").read_text() == "mine" and "# x" in (
+        folder / "README.md"
+    ).read_text()
 
 
 def test_a_release_card_gives_the_mean_and_spread_over_the_training_seeds(
@@ -232,5 +237,5 @@ def test_a_release_card_gives_the_mean_and_spread_over_the_training_seeds(
     assert f"| docking (2 cm, 5°) | {low + 25:.1f} ({low:.1f} – {low + 50:.1f}) % |" in card
     second["config"]["seed"] += 1  # other starts: not comparable
     (other / "metrics.json").write_text(json.dumps(second))
-    assert main([*argv, "--name", "tiny", "--seed-evals", str(other)]) == 2
+    assert main([*argv, "--name", "tiny", "--seed-evals", str(other), "--overwrite"]) == 2
     assert "different starts" in capsys.readouterr().err

@@ -275,12 +275,12 @@ def test_bad_input_is_refused_with_the_fix(source, tmp_path, capsys):
     busy = tmp_path / "busy"
     busy.mkdir()
     (busy / "notes.txt").write_text("mine")
-    with pytest.raises(ExportError, match="holds files that are not an export"):
+    with pytest.raises(ValueError, match="holds files that `marxbot-mj export --format lerob"):
         export(source, busy, lerobot, overwrite=True)
     assert (busy / "notes.txt").read_text() == "mine"
     other = tmp_path / "other.hdf5"
     other.write_text("not hdf5")
-    with pytest.raises(ExportError, match="a file that is not an export"):
+    with pytest.raises(ValueError, match="a file marxbot-mj did not write as a robomimic exp"):
         export(source, other, ExportConfig(format="robomimic"), overwrite=True)
     assert other.read_text() == "not hdf5"
     with pytest.raises(ExportError, match="give --out FILE.hdf5"):
@@ -288,7 +288,7 @@ def test_bad_input_is_refused_with_the_fix(source, tmp_path, capsys):
     # An earlier export is replaced only with --overwrite.
     done = tmp_path / "done"
     export(source, done, lerobot)
-    with pytest.raises(ExportError, match="pass --overwrite"):
+    with pytest.raises(ValueError, match="pass --overwrite"):
         export(source, done, lerobot)
     export(source, done, ExportConfig(format="lerobot", split="test"), overwrite=True)
     assert json.loads((done / "meta/info.json").read_text())["total_episodes"] < 14

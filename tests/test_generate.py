@@ -7,6 +7,7 @@ import pytest
 import zarr
 
 from marxbot_mj.data.dataset import RUN_KEYS, STEP_KEYS, Dataset, DatasetError
+from marxbot_mj.data.output import OutputError
 from marxbot_mj.episode.rules import EpisodeConfig, expert_config
 from marxbot_mj.episode.runs import DEMO_POSES, draw_runs
 from marxbot_mj.runner.generate import GenerateConfig, generate
@@ -243,7 +244,7 @@ def test_refuses_a_folder_holding_something_else(tmp_path):
     (tmp_path / "notes.txt").write_text("precious")
     (tmp_path / "summary.json").write_text("{}")  # ours, but notes.txt is not
     for overwrite in (False, True):
-        with pytest.raises(DatasetError, match="not a dataset folder: it holds notes.txt"):
+        with pytest.raises(OutputError, match=r"did not write \(notes.txt, summary.json\)"):
             generate(GenerateConfig(runs=2), tmp_path, overwrite=overwrite, progress=False)
     assert (tmp_path / "notes.txt").read_text() == "precious"
 
@@ -251,7 +252,7 @@ def test_refuses_a_folder_holding_something_else(tmp_path):
 def test_overwrite_refuses_to_delete_a_zarr_store_that_is_not_ours(tmp_path):
     foreign = zarr.open_group(tmp_path / "dataset.zarr", mode="w")
     foreign.create_array("images", shape=(4,), dtype="uint8")[:] = 7
-    with pytest.raises(DatasetError, match="not a marxbot-mj dataset.*refusing to delete it"):
+    with pytest.raises(OutputError, match=r"did not write \(dataset.zarr\)"):
         generate(GenerateConfig(runs=2), tmp_path, overwrite=True, progress=False)
     images = zarr.open_group(tmp_path / "dataset.zarr", mode="r")["images"][:]
     assert images.tolist() == [7, 7, 7, 7]

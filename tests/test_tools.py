@@ -12,7 +12,9 @@ import pytest
 TOOLS = Path(__file__).resolve().parent.parent / "tools"
 
 
-@pytest.mark.parametrize("script", ["expert_eval.py", "fingerprint.py", "unicycle_study.py"])
+@pytest.mark.parametrize(
+    "script", ["expert_eval.py", "fingerprint.py", "unicycle_study.py", "verify_cost.py"]
+)
 def test_a_tool_answers_help(script):
     done = subprocess.run(
         [sys.executable, str(TOOLS / script), "--help"], capture_output=True, text=True, timeout=120

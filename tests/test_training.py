@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 
 from marxbot_cli.main import main
+from marxbot_mj.data.output import OutputError
 from marxbot_mj.expert.law import clamp_keeping_curvature
 from training.fit.config import RECIPES, TrainConfig
 from training.fit.data import DataError, load_splits, write_synthetic_dataset
@@ -587,11 +588,11 @@ def test_train_refuses_a_folder_of_someone_elses_files(tmp_path, dataset):
     out = tmp_path / "mine"
     out.mkdir()
     (out / "README.md").write_text("my notes")
-    with pytest.raises(TrainingError, match=r"holds files a training run did not write"):
+    with pytest.raises(OutputError, match=r"holds files that `marxbot-mj train` did not write"):
         train(_config(max_epochs=1), dataset.path, out, progress=False)
     assert (out / "README.md").read_text() == "my notes" and len(list(out.iterdir())) == 1
     (tmp_path / "file").write_text("x")
-    with pytest.raises(TrainingError, match="is a file, not a folder"):
+    with pytest.raises(OutputError, match="is a file, not a folder"):
         train(_config(max_epochs=1), dataset.path, tmp_path / "file", progress=False)
     ours = tmp_path / "ours"
     train(_config(max_epochs=1), dataset.path, ours, progress=False, log=lambda _: None)

@@ -25,7 +25,7 @@ import tempfile
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 import zarr
@@ -307,29 +307,3 @@ def sync_rows(store: Path, array: zarr.Array, start: int, stop: int) -> None:
 def holds_chunks(store: Path) -> bool:
     """Whether any array of the store has a chunk file (under the v3 default key encoding)."""
     return any(Path(store).glob("*/*/c"))
-
-
-LOCK_NAME = "writer.lock"
-
-
-def lock_folder(folder: Path) -> IO[bytes]:
-    """Take the dataset folder's writer lock (an flock: released when the returned file is
-    closed, or its process dies) so that a second writer of the same folder is refused instead
-    of interleaving its blocks with the first's."""
-    import fcntl
-
-    lock = open(folder / LOCK_NAME, "a+b")  # noqa: SIM115 (held beyond this function)
-    try:
-        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        lock.seek(0)
-        holder = lock.read(32).decode(errors="replace").strip() or "another process"
-        lock.close()
-        raise DatasetError(
-            f"{folder} is being written by process {holder}: wait for it to finish, or stop it "
-            "and run this command again to resume (or choose another --out)"
-        ) from None
-    lock.truncate(0)
-    lock.write(str(os.getpid()).encode())
-    lock.flush()
-    return lock

@@ -39,12 +39,12 @@ from marxbot_mj.data.check import (
     read_rows,
 )
 from marxbot_mj.data.commit import (
-    LOCK_NAME,
     CommitRecord,
     DatasetDamaged,
     DatasetError,
     Problem,
 )
+from marxbot_mj.data.output import LOCK_NAME, MANIFEST_NAME
 
 __all__ = [
     "FORMAT",
@@ -65,9 +65,9 @@ __all__ = [
 FORMAT = "marxbot-mj-dataset"
 VERSION = 3  # 3: commit record with block checksums; 2: scan_colour uint8 (was float32)
 STORE_NAME = "dataset.zarr"
-# Everything marxbot-mj writes into a dataset folder (generate, plot_dataset, record_dataset):
-# a folder holding anything else is not ours, and no command writes a dataset into it.
-OWN_FILES = (STORE_NAME, "summary.json", "figures", "recordings", "pending", LOCK_NAME)
+# Everything marxbot-mj writes into a dataset folder (generate, plot_dataset, record_dataset).
+ENTRIES = (STORE_NAME, "summary.json", "figures", "recordings", "pending")
+OWN_FILES = (*ENTRIES, MANIFEST_NAME, LOCK_NAME)
 SPLITS = ("train", "validation", "test")  # split codes 0, 1, 2 in meta/split
 
 # name: (shape after the step axis, dtype, meaning)
@@ -140,9 +140,9 @@ class Dataset:
     """Read access to a dataset folder. Step arrays are read lazily, per-run arrays at once.
 
     Opening checks the commit record, every array's dtype, shape and committed rows, the
-    episode ends and that every committed chunk file exists (cheap: no step data is read);
-    `verify()` (or `open(..., verify=True)`) also decodes every chunk and compares every
-    committed block with its checksum."""
+    episode ends and that every committed chunk file exists, then (unless `verify=False`, for
+    a caller that has just verified it) decodes every chunk and compares every committed block
+    with its checksum: every reader refuses damage as `marxbot-mj check` reports it."""
 
     path: Path
     group: zarr.Group
@@ -151,7 +151,7 @@ class Dataset:
     record: CommitRecord = field(repr=False)
 
     @classmethod
-    def open(cls, path: str | Path, *, verify: bool = False) -> Dataset:
+    def open(cls, path: str | Path, *, verify: bool = True) -> Dataset:
         store = _store_path(path)
         if not store.exists():
             raise DatasetError(

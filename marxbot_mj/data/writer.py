@@ -1,6 +1,7 @@
 """Writing a dataset: blocks of whole runs appended and committed atomically (the commit record
-of `data.commit`), the folder locked while written, a resume cut back to its last commit.
-The layout written is `data.dataset`'s."""
+of `data.commit`), the folder claimed and locked while written (`data.output`), a resume
+verified against its checksums and cut back to its last commit. The layout written is
+`data.dataset`'s."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
-from marxbot_mj.data.check import foreign_files, is_our_store, layout_problems
+from marxbot_mj.data.check import content_problems, is_our_store, layout_problems
 from marxbot_mj.data.commit import (
     CommitRecord,
     DatasetDamaged,
@@ -26,7 +27,6 @@ from marxbot_mj.data.commit import (
     digest,
     fsync_path,
     holds_chunks,
-    lock_folder,
     read_record,
     remove_partial_files,
     sync_rows,
@@ -34,15 +34,18 @@ from marxbot_mj.data.commit import (
 )
 from marxbot_mj.data.dataset import (
     ARRAYS,
+    ENTRIES,
     EPISODE_ENDS,
     FORMAT,
     LAYOUT,
     OWN_FILES,
+    STORE_NAME,
     VERSION,
     _canonical,
     _open_group,
     _store_path,
 )
+from marxbot_mj.data.output import OutputKind, claim
 
 
 def _chunk_rows(prefix: str, shape: tuple[int, ...]) -> int:
@@ -61,18 +64,15 @@ _HELPERS = 4  # threads hashing a block and fsyncing its files while zarr writes
 _WRITE_CONFIG = {"write_empty_chunks": True}
 
 
-def _refuse_foreign_files(folder: Path) -> None:
-    """A folder receives a dataset only if it holds nothing but what our commands write."""
-    if folder.exists() and not folder.is_dir():
-        raise DatasetError(f"{folder} is a file, not a folder; choose a new --out folder")
-    foreign = foreign_files(folder, OWN_FILES)
-    if foreign:
-        listed = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if foreign[5:] else "")
-        raise DatasetError(
-            f"{folder} is not a dataset folder: it holds {listed}, which marxbot-mj does not "
-            f"write there (a dataset folder holds only {', '.join(OWN_FILES)}); "
-            "choose an empty or new --out folder"
-        )
+def _is_earlier_dataset(folder: Path) -> bool:
+    """A dataset folder written before folders carried a manifest."""
+    names = {p.name for p in folder.iterdir()}
+    return names <= set(OWN_FILES) and is_our_store(folder / STORE_NAME, FORMAT)
+
+
+DATASET_OUTPUT = OutputKind(
+    "dataset", "generate", ENTRIES, resumable=True, legacy=_is_earlier_dataset
+)
 
 
 def _remove_store(store: Path) -> None:
@@ -126,12 +126,10 @@ class DatasetWriter:
     def __init__(self, path: str | Path, attrs: dict[str, Any], *, overwrite: bool = False):
         self._store = _store_path(path)
         self.folder = self._store.parent
-        _refuse_foreign_files(self.folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
-        self._lock = lock_folder(self.folder)  # held until finish() or close()
+        # Checked and locked (held until finish() or close()); --overwrite removed the old one.
+        self._output = claim(self.folder, DATASET_OUTPUT, overwrite=overwrite)
+        self._closed = False
         try:
-            if overwrite and (self._store.exists() or self._store.is_symlink()):
-                _remove_store(self._store)
             self._failed: str | None = None  # why a commit failed: this writer appends no more
             if not (self._store.exists() and self._resume(attrs)):
                 self._group, self._record = _create_store(self._store, attrs)
@@ -142,7 +140,9 @@ class DatasetWriter:
     def close(self) -> None:
         """Release the folder to other writers (finish does; a writer that is dropped does
         too). What was committed stays committed."""
-        self._lock.close()
+        if not self._closed:
+            self._closed = True
+            self._output.close()
 
     def _resume(self, attrs: Mapping[str, Any]) -> bool:
         """Reopen the store and cut off any uncommitted rows; False if its creation had been
@@ -169,6 +169,8 @@ class DatasetWriter:
                     "pass --overwrite to replace it or choose another --out"
                 )
         problems = layout_problems(self._store, group, record, LAYOUT).problems
+        # Resumed runs go beside the committed ones: those are read against their checksums.
+        problems = problems or content_problems(self._store, group, record, list(ARRAYS))
         if problems:
             raise DatasetDamaged(self._store, problems)
         self._group, self._record = group, record
@@ -235,4 +237,5 @@ class DatasetWriter:
         with deferred_interrupt():
             self._group.attrs.update({"summary": summary, "complete": True})
             fsync_path(self._store / "zarr.json")
+            self._output.finish()
         self.close()

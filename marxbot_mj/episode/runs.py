@@ -20,7 +20,7 @@ from marxbot_mj.episode.rules import EpisodeConfig
 from marxbot_mj.fields import validate
 from marxbot_mj.world import constants as C
 from marxbot_mj.world.geometry import wrap_angle
-from marxbot_mj.world.stations import BOXES, station_distance
+from marxbot_mj.world.stations import BOXES, check_poses, station_distance
 
 INITIAL_POSES = ("uniform", "near-goal", "demo-circle", "demo-various")
 # 'near-goal' starts (ours): where a learned controller ends up when it misses the strict
@@ -115,11 +115,29 @@ def draw_run(
     elif initial_poses == "near-goal":
         initial = sample_near_goal_pose(goal, random)
     else:
-        r, bearing, heading = DEMO_POSES[initial_poses][run]
-        initial = np.array([goal[0] + r * math.cos(bearing), goal[1] + r * math.sin(bearing),
-                            heading])  # fmt: skip
+        initial = demo_pose(goal, *DEMO_POSES[initial_poses][run])
     initial[2] = wrap_angle(initial[2])
     return initial, goal
+
+
+def demo_pose(goal: np.ndarray, r: float, bearing: float, heading: float) -> np.ndarray:
+    """(3,) the demo start at `r`, `bearing` from `goal`. A start that would overlap the station
+    (a Task 2 goal lies anywhere in the ring, so a start set relative to it can fall on the
+    station) is moved out along its bearing, 1 cm at a time, until clear by 1 cm (ours)."""
+    direction = np.array([math.cos(bearing), math.sin(bearing)])
+    while station_distance(goal[:2] + r * direction) < C.ROBOT_RADIUS + C.STATION_CLEARANCE - 1e-9:
+        r += 0.01
+    x, y = goal[:2] + r * direction
+    return np.array([x, y, heading])
+
+
+def check_run_set(config: GenerateConfig) -> None:
+    """Draw every start and goal of `config` and refuse one the runner would refuse, before
+    anything is simulated (a command runs all its run sets' checks first)."""
+    initial, goals = draw_runs(
+        config.episode.task, config.initial_poses, config.seed, config.runs, config.goal
+    )
+    check_poses(initial, name=f"{config.initial_poses} start")
 
 
 def draw_runs(

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from marxbot_mj.data.output import OutputKind
 from training.fit.config import RESUMABLE_CHANGES, TrainConfig
 from training.net.checkpoint import CheckpointError
 from training.net.config import differing_keys
@@ -20,28 +21,20 @@ class TrainingError(ValueError):
     """Training cannot go on as asked (a diverging loss, a run folder that is not ours)."""
 
 
-def check_run_folder(out: Path) -> None:
-    """Refuse an --out holding files a training run does not write (it would overwrite a
-    README.md, a config.json or figures/ of the user's): a run folder holds only RUN_FILES (and
-    the checkpoint's temporary file while it is saved), with our config.json."""
-    if not out.exists():
-        return
-    if not out.is_dir():
-        raise TrainingError(f"--out {out} is a file, not a folder: choose another --out")
+def _is_earlier_run(out: Path) -> bool:
+    """A run folder written before folders carried a manifest: only RUN_FILES (and the
+    checkpoint's temporary file), with our config.json."""
     names = {p.name for p in out.iterdir() if not p.name.startswith("checkpoint.safetensors.")}
-    foreign = sorted(names - RUN_FILES)
-    ours = False
-    if "config.json" in names:
-        try:
-            ours = json.loads((out / "config.json").read_text()).get("format") == RUN_FORMAT
-        except (OSError, ValueError):
-            ours = False
-    if foreign or (names and not ours):
-        listed = ", ".join(foreign or sorted(names))
-        raise TrainingError(
-            f"--out {out} holds files a training run did not write ({listed}); choose an empty "
-            "or new folder"
-        )
+    try:
+        ours = json.loads((out / "config.json").read_text()).get("format") == RUN_FORMAT
+    except (OSError, ValueError, AttributeError):
+        return False
+    return ours and names <= RUN_FILES
+
+
+TRAINING_RUN = OutputKind(
+    "training run", "train", tuple(sorted(RUN_FILES)), resumable=True, legacy=_is_earlier_run
+)
 
 
 def check_resumable(info: dict[str, Any], config: TrainConfig, identity: str, out: Path) -> None:

@@ -28,8 +28,9 @@ class TargetScale:
         a = torch.eye(2, dtype=torch.float64)
         if kind == "velocities":
             a = torch.tensor([[0.5, 0.5], [-1 / AXLE, 1 / AXLE]], dtype=torch.float64)
-        if state is not None:
-            mean, std = torch.tensor(state["mean"]), torch.tensor(state["std"])
+        if state is not None:  # float64, as computed: torch.tensor(list) would round to float32
+            mean = torch.tensor(state["mean"], dtype=torch.float64)
+            std = torch.tensor(state["std"], dtype=torch.float64)
         elif kind == "none" or target is None:
             mean, std = torch.zeros(2, dtype=torch.float64), torch.ones(2, dtype=torch.float64)
         else:

@@ -20,6 +20,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
+from marxbot_mj.data.output import claim
 from marxbot_mj.episode.rules import EpisodeConfig
 from training.fit.config import TrainConfig
 from training.fit.control_fit import fitted_labels
@@ -27,9 +28,9 @@ from training.fit.data import channel_stats, load_splits, open_dataset
 from training.fit.refit import refit_control_head, refit_is_asked
 from training.fit.run_folder import (
     RUN_FORMAT,
+    TRAINING_RUN,
     TrainingError,
     check_resumable,
-    check_run_folder,
     dataset_identity,
     is_finished,
 )
@@ -211,19 +212,35 @@ def train(
     data_dir: str | Path | list[str | Path],
     out_dir: str | Path,
     *,
-    progress: bool = True,
     overwrite: bool = False,
+    **options: Any,
+) -> Path:
+    """Train (or resume) a run in `out_dir` on one dataset or several (aggregated); return the
+    checkpoint's path. The folder is claimed and locked while written (`data.output`): a second
+    `train` of the same folder is refused. Options: see `_train`."""
+    with claim(out_dir, TRAINING_RUN, overwrite=overwrite) as output:
+        checkpoint = _train(config, data_dir, out_dir, **options)
+        output.finish()
+    return checkpoint
+
+
+def _train(
+    config: TrainConfig,
+    data_dir: str | Path | list[str | Path],
+    out_dir: str | Path,
+    *,
+    progress: bool = True,
     init_from: str | Path | None = None,
     until: Callable[[dict[str, Any]], bool] | None = None,
     log: Callable[[str], None] = print,
 ) -> Path:
-    """Train (or resume) a run in `out_dir` on one dataset or several (aggregated); return the
-    checkpoint's path. `init_from`: a checkpoint whose best weights start a new run (a warm
-    start, as DAgger rounds may use). `until(epoch_record)`: stop once it returns True (the
-    benchmark stops at the paper's R²); each record has `wall_s`, seconds since train() began."""
+    """Train (or resume) a run in the claimed `out_dir` (`--overwrite` emptied it of the earlier
+    run) on one dataset or several; return the checkpoint's path. `init_from`: a checkpoint
+    whose best weights start a new run (a warm start, as DAgger rounds may use).
+    `until(epoch_record)`: stop once it returns True (the benchmark stops at the paper's R²);
+    each record has `wall_s`, seconds since train() began."""
     began = time.perf_counter()
     out = Path(out_dir)
-    check_run_folder(out)
     device = resolve_device(config.device)
     dirs = data_dir if isinstance(data_dir, list | tuple) else [data_dir]
     datasets = [open_dataset(d) for d in dirs]
@@ -246,7 +263,7 @@ def train(
         optimizer = adam(model, config.lr)
         state = _fresh_state()
         best = scale.folded(_clone_state(model))
-        if ckpt_file.exists() and not overwrite:
+        if ckpt_file.exists():
             state, scale, best = _resume(
                 ckpt_file, config, identity, model, optimizer, shuffle, device
             )

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from marxbot_mj.data.dataset import Dataset, DatasetError
+from marxbot_mj.data.output import OutputKind, claim, write_json_atomic
 from marxbot_mj.episode.runs import GenerateConfig
 from marxbot_mj.expert import registry as experts
 from marxbot_mj.runner.generate import generate
@@ -37,11 +38,23 @@ from training.stages.policy import NetworkPolicy
 STATE_FILE = "dagger.json"
 
 
+def _is_earlier_dagger(out: Path) -> bool:
+    """A DAgger folder written before folders carried a manifest."""
+    try:
+        return json.loads((out / STATE_FILE).read_text()).get("format") == "marxbot-mj-dagger"
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+DAGGER_RUN = OutputKind(
+    "DAgger run", "dagger", (STATE_FILE, "round_*", "figures"), resumable=True,
+    legacy=_is_earlier_dagger,
+)  # fmt: skip
+
+
 def _state(config: DaggerConfig, out: Path) -> dict[str, Any]:
     path = out / STATE_FILE
-    if not path.exists():
-        if out.exists() and any(out.iterdir()):
-            raise ValueError(f"{out} holds files that are not a DAgger run: choose another --out")
+    if not path.exists():  # a folder of anything else was refused by the claim
         return {"format": "marxbot-mj-dagger", "config": config.to_dict(), "rounds": []}
     state = json.loads(path.read_text())
     asked = json.loads(json.dumps(config.to_dict()))
@@ -141,6 +154,15 @@ def run_dagger(
     `round_zero`: a dataset of round 0's expert runs made before (a folder of other runs is
     refused), instead of generating them into OUT/round_0/data."""
     out = Path(out)
+    with claim(out, DAGGER_RUN) as output:
+        state = _rounds(config, out, round_zero, threads, log)
+        output.finish()
+    return state
+
+
+def _rounds(
+    config: DaggerConfig, out: Path, round_zero: str | Path | None, threads: int, log: Callable
+) -> dict[str, Any]:
     state = _state(config, out)
     first = next((r for r in state["rounds"] if r["round"] == 0), None)
     own = out / "round_0" / "data"
@@ -184,7 +206,7 @@ def run_dagger(
         }
         kept = [r for r in state["rounds"] if r["round"] != k]
         state["rounds"] = sorted([*kept, row], key=lambda r: r["round"])
-        (out / STATE_FILE).write_text(json.dumps(state, indent=2) + "\n")
+        write_json_atomic(out / STATE_FILE, state)
         log(
             f"round {k}: docking {row['success_docking']:.1%}, strict {row['success_strict']:.1%}"
             f", median final error {row['final_position_error_m'] * 100:.2f} cm"

@@ -8,24 +8,35 @@ Output folder::
     OUT/demo-various/{expert,learned}/
     OUT/metrics.json                   closed-loop metrics, learned and expert rows
     OUT/figures/*.png, OUT/recordings/*.rrd
+    OUT/manifest.json                  what the evaluation wrote (`data.output`)
+
+Every run set is drawn and checked before the first run is simulated; finished run sets are
+reused by the next run of the same command, so a failure after simulating keeps them.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from marxbot_mj.data.dataset import Dataset
+from marxbot_mj.data.output import OutputKind, claim, write_json_atomic
 from marxbot_mj.episode.rules import EpisodeConfig
-from marxbot_mj.episode.runs import DEMO_POSES, GenerateConfig
+from marxbot_mj.episode.runs import DEMO_POSES, GenerateConfig, check_run_set
 from marxbot_mj.metrics.closed_loop import closed_loop_metrics
 from marxbot_mj.runner.generate import generate
 from training.net.config import ModelConfig, check_network_fits_task
 from training.stages.config import EvaluateConfig
 from training.stages.presets import PAPER_CLOSED_LOOP
+
+EVALUATION = OutputKind(
+    "evaluation",
+    "evaluate",
+    ("expert", "learned", *DEMO_POSES, "metrics.json", "figures", "recordings"),
+    resumable=True,  # finished run sets are reused
+)
 
 
 def _run_pair(
@@ -56,15 +67,25 @@ def evaluate(
     *,
     threads: int = 0,
     name: str | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Drive `checkpoint`'s network from `config.runs` starts and the expert from the same; write
-    metrics, figures and recordings into `out`; return the metrics. Finished parts are reused.
-    `name`: what to call the network in progress bars and recordings (default: its kind, e.g.
-    'maxpool+dropout')."""
+    metrics, figures and recordings into `out`; return the metrics. Finished parts are reused
+    (`overwrite`: replace what an earlier evaluation wrote there instead). `name`: what to call
+    the network in progress bars and recordings (default: its kind, e.g. 'maxpool+dropout')."""
     config = config or EvaluateConfig()
+    out = Path(out)
+    with claim(out, EVALUATION, overwrite=overwrite) as output:
+        metrics = _evaluate(checkpoint, out, config, threads, name)
+        output.finish()
+    return metrics
+
+
+def _evaluate(
+    checkpoint: str | Path, out: Path, config: EvaluateConfig, threads: int, name: str | None
+) -> dict[str, Any]:
     from training.stages.policy import NetworkPolicy
 
-    out = Path(out)
     policy = NetworkPolicy.from_checkpoint(checkpoint)
     trained_on = policy.info["dataset"]
     station = config.station or trained_on["station"]
@@ -81,13 +102,32 @@ def evaluate(
         len(DEMO_POSES[config.initial_poses]) if config.initial_poses in DEMO_POSES else config.runs
     )
     main = GenerateConfig(episode, runs=runs, seed=config.seed, initial_poses=config.initial_poses)
+    demos = {d: GenerateConfig(episode, len(p), config.seed, d) for d, p in DEMO_POSES.items()}
+    for run_set in [main, *(demos.values() if config.demos else ())]:
+        check_run_set(run_set)  # all drawn and checked before the first run is simulated
     expert_dir, learned_dir = _run_pair(main, policy, name, out, threads, "main")
     demo_dirs = {}
     if config.demos:
-        for demo, poses in DEMO_POSES.items():
-            demo_config = GenerateConfig(episode, len(poses), config.seed, demo)
+        for demo, demo_config in demos.items():
             demo_dirs[demo] = _run_pair(demo_config, policy, name, out / demo, threads, demo)
 
+    try:
+        return _report(checkpoint, out, config, (digest, task, station, trained_on), demo_dirs)
+    except (ValueError, OSError) as error:  # the runs are committed: say how to go on
+        kept = (
+            f"every run set simulated so far is kept in {out}: run the same command again to go "
+            "on from there"
+        )
+        if isinstance(error, OSError):
+            message = f"{error.strerror or error} ({kept})"
+            raise OSError(error.errno, message, error.filename) from error
+        raise ValueError(f"{error} ({kept})") from error
+
+
+def _report(checkpoint, out: Path, config: EvaluateConfig, about: tuple, demo_dirs: dict):
+    """metrics.json, figures and recordings of the simulated run sets."""
+    digest, task, station, trained_on = about
+    expert_dir, learned_dir = out / "expert", out / "learned"
     expert, learned = Dataset.open(expert_dir), Dataset.open(learned_dir)
     metrics = {
         "checkpoint": str(checkpoint),
@@ -99,8 +139,7 @@ def evaluate(
         "learned": closed_loop_metrics(learned, reference=expert),
         "expert": closed_loop_metrics(expert, reference=expert),
     }
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_json_atomic(out / "metrics.json", metrics)
     if config.figures:
         metrics["figures"] = [str(p) for p in _figures(out, expert_dir, learned_dir, demo_dirs)]
     if config.rerun:

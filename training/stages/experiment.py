@@ -14,6 +14,7 @@ from typing import Any
 
 from marxbot_mj.data.dataset import VERSION as DATASET_VERSION
 from marxbot_mj.data.dataset import Dataset, DatasetError
+from marxbot_mj.data.output import OutputKind, claim
 from marxbot_mj.episode.runs import GenerateConfig
 from marxbot_mj.runner.generate import generate
 from training.fit.config import TrainConfig
@@ -155,9 +156,26 @@ def run_experiment(
     command: str | None = None,
 ) -> Path:
     """Run every stage of `preset` into `out` and write `out/report.md`; returns its path."""
+    with claim(out, experiment_output(preset)) as output:
+        report = _run_stages(preset, out, data_root, threads, command)
+        output.finish()
+    return report
+
+
+def experiment_output(preset: Preset) -> OutputKind:
+    """What an experiment writes: a folder per training, its timings and its report."""
+    names = tuple(t.name for t in preset.trainings)
+    return OutputKind(
+        "experiment", "experiment", (*names, "timings.json", "report.md", "figures"),
+        resumable=True, legacy=lambda out: (out / "timings.json").is_file(),
+    )  # fmt: skip
+
+
+def _run_stages(
+    preset: Preset, out: Path, data_root: Path, threads: int, command: str | None
+) -> Path:
     from training.stages.report import write_report
 
-    out.mkdir(parents=True, exist_ok=True)
     timer = Timer(out / "timings.json")
     results = []
     for training in preset.trainings:

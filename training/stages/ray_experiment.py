@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from marxbot_mj.data.output import claim
 from marxbot_mj.episode.runs import GenerateConfig
 from marxbot_mj.runner.scale import (
     ScaleError,
@@ -27,7 +28,14 @@ from marxbot_mj.runner.scale import (
     generate_on_ray,
     largest_node_cpus,
 )
-from training.stages.experiment import Timer, _complete, dataset_dir, evaluate_one, train_one
+from training.stages.experiment import (
+    Timer,
+    _complete,
+    dataset_dir,
+    evaluate_one,
+    experiment_output,
+    train_one,
+)
 from training.stages.presets import DEFAULT_DATA, Preset, Training
 
 
@@ -114,14 +122,20 @@ def run_experiment_on_ray(
     `address`; each task reserves `threads` CPUs and runs torch and the simulation on as many
     threads (0: this machine's core count, at most the largest node's). Returns the path of
     report.md."""
-    from marxbot_mj.plots import plot_dataset
-    from training.stages.report import write_report
-
     out, data_root = Path(out), Path(data_root)
     # Tasks get absolute paths (a worker's folder is not ours); the report names the paths as
     # given, as the sequential run's does.
     root = out.absolute()
-    out.mkdir(parents=True, exist_ok=True)
+    with claim(out, experiment_output(preset)) as output:
+        report = _on_ray(preset, out, root, address, data_root, threads, command)
+        output.finish()
+    return report
+
+
+def _on_ray(preset, out, root, address, data_root, threads, command) -> Path:
+    from marxbot_mj.plots import plot_dataset
+    from training.stages.report import write_report
+
     timer = Timer(out / "timings.json")
     command = command or f"marxbot-mj experiment {preset.name} --ray {address}"
     by_name = {t.name: t for t in preset.trainings}

@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from marxbot_mj.data.output import OutputKind, claim, plan, write_json_atomic
 from marxbot_mj.world.constants import NEAR_GOAL_WEIGHT_RADIUS
 from training.fit.control_fit import fitted_labels
 from training.net.checkpoint import FILE_NAME, load_checkpoint, save_checkpoint
@@ -22,6 +23,18 @@ KEEP_INFO = ("model", "train", "dataset", "normalisation", "target_scale", "best
              "control_fit")  # fmt: skip
 
 
+RELEASE_FILES = (FILE_NAME, "README.md", "metrics.json")
+
+
+def _is_earlier_release(out: Path) -> bool:
+    """A released controller's folder written before folders carried a manifest."""
+    names = {p.name for p in out.iterdir()}
+    return FILE_NAME in names and names <= set(RELEASE_FILES)
+
+
+RELEASE = OutputKind("released controller", "release", RELEASE_FILES, legacy=_is_earlier_release)
+
+
 def release(
     run: str | Path,
     metrics: str | Path,
@@ -31,17 +44,15 @@ def release(
     reproduce: list[str],
     notes: list[str] | None = None,
     seed_metrics: list[Path] | None = None,
+    overwrite: bool = False,
 ) -> Path:
     """Write `out/checkpoint.safetensors` (the best weights of `run`) and `out/README.md`, the
     model card with the closed-loop `metrics` (an evaluation's metrics.json) and, given the
     evaluations of the same recipe's other training seeds (`seed_metrics`), the mean and spread
-    over all of them; returns `out`."""
+    over all of them; returns `out`. An earlier release there is replaced only with `overwrite`
+    (`data.output`); everything is read and checked before the first byte is written."""
     out = Path(out)
-    ours = (FILE_NAME, "README.md", "metrics.json")
-    if out.exists() and any(p.name not in ours for p in out.iterdir()):
-        raise ValueError(
-            f"{out} holds other files than a released controller: choose another --out"
-        )
+    plan(out, RELEASE, overwrite=overwrite)
     checkpoint = load_checkpoint(run)
     found = json.loads(Path(metrics).read_text())
     others = [json.loads(Path(p).read_text()) for p in seed_metrics or []]
@@ -49,13 +60,14 @@ def release(
     history = checkpoint.info.get("history", [])
     info = {k: checkpoint.info[k] for k in KEEP_INFO if k in checkpoint.info}
     info["history"] = [{k: h[k] for k in ("epoch", "val_loss") if k in h} for h in history]
-    out.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out / FILE_NAME, info, checkpoint.model)
-    (out / "metrics.json").write_text(json.dumps(found, indent=2) + "\n")
     card = _card(name, out, checkpoint.info, found, reproduce, notes or [])
     if seeds:
         card = card.replace("\n\n## Data and training", f"\n\n{seeds}\n## Data and training", 1)
-    (out / "README.md").write_text(card)
+    with claim(out, RELEASE, overwrite=overwrite) as output:
+        save_checkpoint(out / FILE_NAME, info, checkpoint.model)
+        write_json_atomic(out / "metrics.json", found)
+        (out / "README.md").write_text(card)
+        output.finish()
     return out
 
 

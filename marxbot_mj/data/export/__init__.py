@@ -23,16 +23,21 @@ __all__ = ["ACTIONS", "FORMATS", "ExportConfig", "ExportError", "export"]
 def export(dataset: str | Path, out: str | Path, config: ExportConfig, *, overwrite: bool = False):
     """Write dataset folder `dataset` to `out` in `config.format`; returns a short summary."""
     from marxbot_mj.data.export.source import read_source
-    from marxbot_mj.data.export.staging import staged
+    from marxbot_mj.data.export.staging import staged_file, staged_folder
 
     started = time.perf_counter()
     out = Path(out)
     writer = _writer(config.format)
-    kind = "file" if config.format == "robomimic" else "folder"
-    if kind == "file" and out.suffix not in (".hdf5", ".h5"):
-        raise ExportError(f"robomimic writes one HDF5 file: give --out FILE.hdf5, not {out}")
-    with staged(out, kind=kind, overwrite=overwrite, is_ours=writer.is_export) as stage:
-        episodes = read_source(dataset, action=config.action, split=config.split)
+    if writer.OUTPUT is None:
+        if out.suffix not in (".hdf5", ".h5"):
+            raise ExportError(f"robomimic writes one HDF5 file: give --out FILE.hdf5, not {out}")
+        where = staged_file(
+            out, f"a {config.format} export", overwrite=overwrite, is_ours=writer.is_export
+        )
+    else:
+        where = staged_folder(out, writer.OUTPUT, overwrite=overwrite)
+    episodes = read_source(dataset, action=config.action, split=config.split)  # verified
+    with where as stage:
         writer.write(episodes, stage, config)
     summary: dict[str, Any] = {
         "format": config.format,

@@ -29,6 +29,7 @@ import pyarrow.parquet as pq
 from marxbot_mj.data.export.config import ExportConfig
 from marxbot_mj.data.export.source import Episodes, provenance
 from marxbot_mj.data.export.stats import feature_stats
+from marxbot_mj.data.output import OutputKind
 from marxbot_mj.world import constants as C
 
 CODEBASE_VERSION = "v3.0"
@@ -288,8 +289,14 @@ def _write_json(path: Path, value: Any) -> None:
 
 
 def is_export(path: Path) -> bool:
-    """A folder holding a LeRobot dataset (ours or not), which --overwrite may replace."""
+    """A LeRobot export of ours written before folders carried a manifest (its provenance file
+    is there)."""
     try:
+        json.loads((path / "meta/marxbot.json").read_text())
         return json.loads((path / "meta/info.json").read_text())["codebase_version"].startswith("v")
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return False
+
+
+OUTPUT = OutputKind("LeRobot export", "export --format lerobot", ("meta", "data", "videos"),
+                    legacy=is_export)  # fmt: skip

@@ -89,10 +89,17 @@ def write(episodes: Episodes, path: Path, config: ExportConfig) -> None:
                 f.create_dataset(f"mask/{key}", data=np.array(names, dtype="S"))
 
 
+OUTPUT = None  # one file: recognised by `is_export`, not by a manifest
+
+
 def is_export(path: Path) -> bool:
-    """An HDF5 file (ours or not), which --overwrite may replace."""
+    """An HDF5 file this writer wrote (its `data` group carries our provenance), which
+    --overwrite may replace; any other file is refused."""
     try:
         with open(path, "rb") as f:
-            return f.read(8) == HDF5_SIGNATURE
-    except OSError:
+            if f.read(8) != HDF5_SIGNATURE:
+                return False
+        with h5py.File(path, "r") as f:
+            return "marxbot" in f["data"].attrs
+    except (OSError, KeyError, TypeError):
         return False

@@ -1,0 +1,79 @@
+"""What the checksum rule costs: opening a dataset with and without verifying every block.
+
+    python tools/verify_cost.py --runs 2000 --json docs/reliability/verify_cost.json
+
+Generates a dataset of RUNS expert runs (seed 0) in a temporary folder, then times, REPEAT times
+each, `Dataset.open(verify=False)` (the layout and the records only), `Dataset.open()` (every
+block against its SHA-256, what every reader now does) and reading every step array once (what
+training does next); prints the medians and writes them with the command, commit, CPU and date.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _cpu() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor() or "unknown"
+
+
+def _median(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        started = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - started)
+    return round(statistics.median(times), 3)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs", type=int, default=2000)
+    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    from marxbot_mj.data.dataset import Dataset
+    from marxbot_mj.episode.runs import GenerateConfig
+    from marxbot_mj.runner.generate import generate
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "data"
+        generate(GenerateConfig(runs=args.runs, seed=0), folder, progress=False)
+        layout = _median(lambda: Dataset.open(folder, verify=False), args.repeat)
+        verified = _median(lambda: Dataset.open(folder), args.repeat)
+        read = _median(lambda: Dataset.open(folder, verify=False).steps(), args.repeat)
+        steps = Dataset.open(folder).num_steps
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()  # fmt: skip
+    record = {
+        "command": " ".join(["python tools/verify_cost.py", *sys.argv[1:]]),
+        "commit": commit,
+        "cpu": _cpu(),
+        "date": time.strftime("%Y-%m-%d"),
+        "runs": args.runs,
+        "steps": steps,
+        "open_layout_only_s": layout,
+        "open_verified_s": verified,
+        "read_every_step_s": read,
+        "verify_cost_s": round(verified - layout, 3),
+    }
+    print(json.dumps(record, indent=2))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(record, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -29,3 +29,17 @@ def test_the_figure_script_imports(tmp_path):
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path
     )
     assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr
+
+
+def test_the_verify_cost_quoted_is_its_committed_record():
+    import json
+
+    docs = TOOLS.parent / "docs"
+    record = json.loads((docs / "reliability" / "verify_cost.json").read_text())
+    text = " ".join((docs / "RELIABILITY.md").read_text().split())
+    assert {"command", "commit", "cpu", "date"} <= set(record)
+    quoted = (
+        f"for {record['runs']} runs ({record['steps']} steps): verifying adds "
+        f"{record['verify_cost_s']} s to opening, against {record['read_every_step_s']} s"
+    )
+    assert quoted in text and record["cpu"] in text and record["date"] in text

@@ -26,6 +26,8 @@ DATA_COLUMNS = (
     "observation.scan_distance",
     "observation.scan_colour",
     "observation.goal",
+    "observation.environment_state",
+    "observation.state",
     "privileged.robot_pose",
     "action",
     "next.reward",
@@ -64,6 +66,12 @@ def expected(ds: Dataset, runs, action_key: str = "expert_command_clamped") -> d
             "observation.scan_distance": r["scan_distance"],
             "observation.scan_colour": r["scan_colour"],
             "observation.goal": goal_observation(r["goal_pose"]),
+            "observation.environment_state": np.concatenate(
+                [r["scan_distance"], r["scan_colour"].reshape(n, -1).astype(np.float32) / 255], 1
+            ),
+            "observation.state": np.concatenate(
+                [r["goal_pose"], np.concatenate([[[0, 0]], r["applied_command"][:-1]])], 1
+            ).astype(np.float32),
             "privileged.robot_pose": r["robot_pose"],
             "action": r[action_key],
             "next.reward": reward(position, heading).astype(np.float32),

@@ -12,6 +12,11 @@ Files roll over to file-001, ... at `data_file_size_mb` (LeRobot's data_files_si
 to chunk-001 after 1000 files (chunks_size); an episode never spans two files. The column types
 are those LeRobot's loader casts the files to (`get_hf_features_from_features`): scalars plain,
 vectors fixed-size lists, the (180, 3) colours the list<list> storage of `datasets.Array2D`.
+
+Beside the named observations, the two keys LeRobot's policies read (ACT and Diffusion Policy
+take `observation.state`, `observation.environment_state` and `observation.images.*`):
+`observation.environment_state`, the scan in one vector (180 distances, then the 180 x 3 colours
+/ 255), and `observation.state`, the goal (x, y, yaw) and the last applied command.
 Sources followed: docs/EXPORT.md.
 """
 
@@ -53,6 +58,14 @@ def _leaf(field: pa.Field) -> str:
     return path
 
 
+# observation.environment_state: the distances, then the colours ray by ray (r, g, b).
+ENVIRONMENT_STATE_NAMES = [f"distance_{i:03d}" for i in range(C.SCAN_RAYS)] + [
+    f"{channel}_{i:03d}" for i in range(C.SCAN_RAYS) for channel in ("red", "green", "blue")
+]
+# observation.state: the goal pose, then the wheel command applied at the step before.
+STATE_NAMES = ["goal_x", "goal_y", "goal_yaw", "last_left_wheel", "last_right_wheel"]
+
+
 def features() -> dict[str, dict[str, Any]]:
     """info.json's features, in column order: ours, then LeRobot's five default ones."""
     rays = [f"ray_{i:03d}" for i in range(C.SCAN_RAYS)]
@@ -68,6 +81,16 @@ def features() -> dict[str, dict[str, Any]]:
             "shape": [4],
             "names": ["x", "y", "cos_yaw", "sin_yaw"],
         },
+        "observation.environment_state": {
+            "dtype": "float32",
+            "shape": [len(ENVIRONMENT_STATE_NAMES)],
+            "names": ENVIRONMENT_STATE_NAMES,
+        },
+        "observation.state": {
+            "dtype": "float32",
+            "shape": [len(STATE_NAMES)],
+            "names": STATE_NAMES,
+        },
         # Not under observation.: LeRobot's policies take every observation.* key as an input,
         # and a policy that sees the true pose has nothing to learn from the scan.
         "privileged.robot_pose": {"dtype": "float64", "shape": [3], "names": ["x", "y", "yaw"]},
@@ -82,6 +105,25 @@ def features() -> dict[str, dict[str, Any]]:
     }
 
 
+def environment_state(episodes: Episodes) -> np.ndarray:
+    """(T, 720) float32: the 180 distances (m), then the 180 x 3 colours / 255 (in [0, 1]),
+    ray by ray, r g b."""
+    out = np.empty((episodes.frames, C.SCAN_RAYS * 4), dtype=np.float32)
+    out[:, : C.SCAN_RAYS] = episodes.scan_distance
+    colours = episodes.scan_colour.reshape(episodes.frames, -1)
+    np.divide(colours, np.float32(255), out=out[:, C.SCAN_RAYS :], dtype=np.float32)  # no copies
+    return out
+
+
+def robot_state(episodes: Episodes) -> np.ndarray:
+    """(T, 5) float32: the goal (x, y in m, yaw in rad), then the command applied at the step
+    before (left, right rim speed in m/s; zeros at an episode's first step)."""
+    last = np.zeros_like(episodes.applied_command, dtype=np.float32)
+    last[1:] = episodes.applied_command[:-1]
+    last[episodes.starts] = 0
+    return np.concatenate([episodes.goal_pose.astype(np.float32), last], axis=1)
+
+
 def columns(episodes: Episodes) -> dict[str, np.ndarray]:
     """Every feature's values, (T, *shape), keyed as in `features()`."""
     frame_index = episodes.frame_index
@@ -89,6 +131,8 @@ def columns(episodes: Episodes) -> dict[str, np.ndarray]:
         "observation.scan_distance": episodes.scan_distance,
         "observation.scan_colour": episodes.scan_colour,
         "observation.goal": episodes.goal,
+        "observation.environment_state": environment_state(episodes),
+        "observation.state": robot_state(episodes),
         "privileged.robot_pose": episodes.robot_pose,
         "action": episodes.action,
         "next.reward": episodes.reward,

@@ -7,7 +7,9 @@ Per step t of a run (docs/EXPORT.md says the same for users):
 * action: `expert_command_clamped` (default) or `applied_command`;
 * reward: `episode.reward` of the position and heading errors *after* the step, i.e. of the
   next step's pose, or of the run's `final_pose` for its last step;
-* done: true at the run's last step only.
+* done: true at the run's last step only;
+* the goal pose (x, y, yaw) and the command applied at each step, from which LeRobot's
+  `observation.state` is made (the goal and the previous step's applied command).
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ from marxbot_mj.world import stations
 from marxbot_mj.world.geometry import pose_errors
 
 # Bytes a step takes in memory while exported: the arrays read (~1.4 kB) and the columns and
-# statistics made from them; measured peak 4.0 kB a step (750 MB) on the 2000-run dataset, and
-# half as much again for margin.
-MEMORY_PER_STEP = 6144
+# statistics made from them (LeRobot's observation.environment_state alone 2.9 kB); measured
+# peak 7.1 kB a step (1.3 GB) on a 2000-run Task 1 dataset, and half as much again for margin.
+MEMORY_PER_STEP = 10752
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,8 @@ class Episodes:
     action: np.ndarray  # (T, 2) float32
     reward: np.ndarray  # (T,) float32
     done: np.ndarray  # (T,) bool
+    goal_pose: np.ndarray  # (T, 3) float64, x, y, yaw as stored
+    applied_command: np.ndarray  # (T, 2) float32, the command sent to the motors at the step
 
     @property
     def count(self) -> int:
@@ -109,6 +113,7 @@ def read_source(path: str | Path, *, action: str = "expert", split: str = "all")
     check_memory(int(lengths.sum()))
     key = ACTIONS[action]
     keys = ["scan_distance", "scan_colour", "goal_pose", "robot_pose", key]
+    keys += [] if key == "applied_command" else ["applied_command"]
     steps = ds.steps(split=None if split == "all" else split, keys=keys)
     run_meta = {name: values[chosen] for name, values in ds.runs.items()}
     # The pose after each step: the next row's, or the run's final pose after its last step.
@@ -139,6 +144,8 @@ def read_source(path: str | Path, *, action: str = "expert", split: str = "all")
         action=steps[key],
         reward=reward(position, heading).astype(np.float32),
         done=done,
+        goal_pose=steps["goal_pose"],
+        applied_command=steps["applied_command"],
     )
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from marxbot_cli.options import add_options, build_or_exit
 from marxbot_cli.simulation import RAY_HELP, thread_count
+from marxbot_mj.episode.perturbations import Perturbations
 from training.fit.config import TrainConfig
 from training.stages.config import DaggerConfig, EvaluateConfig
 from training.stages.presets import DEFAULT_DATA, DEFAULT_OUT, PRESETS
@@ -108,7 +109,7 @@ def add(name: str, parser: argparse.ArgumentParser) -> None:
         add_options(parser, ReleaseCommand)
         parser.set_defaults(run=lambda args: _release(build_or_exit(parser, ReleaseCommand, args)))
     elif name == "dagger":
-        add_options(parser, DaggerConfig)
+        add_options(parser, DaggerConfig, exclude=("augment",))  # the episode has them
         add_options(parser, DaggerCommand)
         parser.set_defaults(run=lambda args: _dagger(parser, args))
     elif name == "train":
@@ -118,6 +119,7 @@ def add(name: str, parser: argparse.ArgumentParser) -> None:
     elif name == "evaluate":
         add_options(parser, EvaluateConfig)
         add_options(parser, EvaluateCommand)
+        add_options(parser, Perturbations)
         parser.set_defaults(run=lambda args: _evaluate(parser, args))
     else:
         add_options(parser, ExperimentCommand)
@@ -218,9 +220,10 @@ def _evaluate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
     config = build_or_exit(parser, EvaluateConfig, args)
     command = build_or_exit(parser, EvaluateCommand, args)
+    world = build_or_exit(parser, Perturbations, args)  # the runs' world: perfect unless given
     metrics = evaluate(
         command.model, command.out, config, threads=thread_count(command.threads),
-        overwrite=command.overwrite,
+        overwrite=command.overwrite, perturbations=world,
     )  # fmt: skip
     print(format_metrics(metrics))
     print(f"metrics: {command.out / 'metrics.json'}; figures: {command.out / 'figures'}/")

@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "dagger": ("learning", "DAgger rounds: the learner drives, the expert labels, all aggregated"),
     "release": ("learning", "a trained controller as a small folder with its model card"),
     "experiment": ("learning", "run a preset end to end: datasets, training, evaluation, report"),
+    "robustness": ("robustness", "a controller and the expert under each perturbation (a matrix)"),
     "bench": ("bench", "speed benchmarks that print figures"),
 }
 PROG = "marxbot-mj"

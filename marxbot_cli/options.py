@@ -62,6 +62,8 @@ def _parser_of(kind: Any, name: str):
 GROUPS = {
     "recipe": "the recipe's settings (each defaults to the --recipe's value)",
     "pose": "Task 2's pose network (--goal-conditioned --goal-join pose) only",
+    "perturbations": "perturbations of the sensor and the motors (all off by default; "
+    "docs/ROBUSTNESS.md)",
 }
 
 

@@ -52,43 +52,89 @@ def _rate(fn, min_seconds: float = 1.0) -> float:
     return calls / elapsed
 
 
-def bench_physics(seconds: float = 2.0) -> dict[str, Any]:
-    """Bare mj_step of the scene, scans per second, dm_env control steps per second (1 thread)."""
+def _interleaved_rates(fns: dict[str, Any], seconds: float, rounds: int) -> dict[str, list[float]]:
+    """Calls per second of each of `fns`, `rounds` times over, taking turns (seconds / rounds
+    each a round): every round measures them all on the machine as it then is, so that ratios
+    between them can be taken per round (this machine's speed drifts by 15 % within a minute)."""
+    rates: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            rates[name].append(_rate(fn, seconds / rounds))
+    return rates
+
+
+def bench_physics(seconds: float = 2.0, rounds: int = 5) -> dict[str, Any]:
+    """Bare mj_step of the scene, scans per second, dm_env control steps per second (1 thread).
+
+    The dm_env control steps and bare mj_step take turns in `rounds` rounds; each rate reported
+    is the median round's, and `dm_env_ratio_to_bare` the median of the rounds' ratios."""
     import marxbot_mj
     from marxbot_mj.world.physics import Physics
     from marxbot_mj.world.scene import build_model
 
     result: dict[str, Any] = {"machine": machine()}
-    for label, rangefinders in (
-        ("mj_step_per_s", False),
-        ("mj_step_with_rangefinders_per_s", True),
-    ):
-        model = build_model("poly", rangefinders=rangefinders)
-        data = mujoco.MjData(model)
-        data.qpos[:2] = (1.0, 0.5)
-        data.ctrl[:] = (0.2, 0.25)
-        result[label] = round(_rate(lambda m=model, d=data: mujoco.mj_step(m, d), seconds))
+    model = build_model("poly", rangefinders=True)
+    data = mujoco.MjData(model)
+    data.qpos[:2] = (1.0, 0.5)
+    data.ctrl[:] = (0.2, 0.25)
     result["timestep_s"] = model.opt.timestep
+    substeps = round(C.CONTROL_TIMESTEP / result["timestep_s"])
+    result["mj_step_with_rangefinders_per_s"] = round(
+        _rate(lambda: mujoco.mj_step(model, data), seconds)
+    )
     physics = Physics.load("poly")
     physics.set_robot_pose(0.8, 0.1, 3.0)
     result["scans_per_s"] = round(_rate(physics.scan, seconds))
-    env = marxbot_mj.load("fixed_goal", station="poly", seed=0)
-    env.reset()
+
+    bare_model = build_model("poly", rangefinders=False)
+    bare = mujoco.MjData(bare_model)
+    bare.qpos[:2] = (1.0, 0.5)
+    bare.ctrl[:] = (0.2, 0.25)
     action = np.array([0.1, 0.12])
+    plain, labelled = (marxbot_mj.load("fixed_goal", station="poly", seed=0) for _ in range(2))
+    plain.reset()
+    labelled.reset()
 
     def control_step() -> None:
-        if env.step(action).last():
-            env.reset()
+        if plain.step(action).last():
+            plain.reset()
 
-    result["dm_env_control_steps_per_s"] = round(_rate(control_step, seconds))
-    substeps = round(C.CONTROL_TIMESTEP / result["timestep_s"])
-    result["bare_control_steps_per_s"] = round(result["mj_step_per_s"] / substeps)
+    def labelled_step() -> None:  # as the Gymnasium env steps: the expert's label every step
+        labelled.task.expert_action(labelled.physics)
+        if labelled.step(action).last():
+            labelled.reset()
+
+    rates = _interleaved_rates(
+        {
+            "bare": lambda: mujoco.mj_step(bare_model, bare),
+            "dm_env": control_step,
+            "labelled": labelled_step,
+        },
+        seconds,
+        rounds,
+    )
+    bare_control = np.array(rates["bare"]) / substeps
+    result["mj_step_per_s"] = round(float(np.median(rates["bare"])))
+    result["bare_control_steps_per_s"] = round(float(np.median(bare_control)))
+    result["dm_env_control_steps_per_s"] = round(float(np.median(rates["dm_env"])))
+    result["dm_env_control_steps_with_expert_per_s"] = round(float(np.median(rates["labelled"])))
+    ratios = np.array(rates["dm_env"]) / bare_control
+    result["dm_env_ratio_to_bare"] = round(float(np.median(ratios)), 3)
+    result["dm_env_ratios"] = [round(float(r), 3) for r in ratios]
+    result["dm_env_with_expert_ratio_to_bare"] = round(
+        float(np.median(np.array(rates["labelled"]) / bare_control)), 3
+    )
     print(
         f"bare mj_step: {result['mj_step_per_s']:,}/s (dt {result['timestep_s']} s, "
         f"{substeps} per control step = {result['bare_control_steps_per_s']:,} control steps/s); "
         f"with the 180 MJCF rangefinders: {result['mj_step_with_rangefinders_per_s']:,}/s\n"
         f"scan (180 rays, mj_multiRay + colours): {result['scans_per_s']:,}/s\n"
-        f"dm_env control steps (scan every step): {result['dm_env_control_steps_per_s']:,}/s"
+        f"dm_env control steps (scan every step): {result['dm_env_control_steps_per_s']:,}/s "
+        f"-> ratio to bare {result['dm_env_ratio_to_bare']:.3f} "
+        f"(median of {rounds} rounds: {result['dm_env_ratios']})\n"
+        f"the same asking the expert's label every step (as the Gymnasium env does): "
+        f"{result['dm_env_control_steps_with_expert_per_s']:,}/s "
+        f"-> ratio {result['dm_env_with_expert_ratio_to_bare']:.3f}"
     )
     return result
 

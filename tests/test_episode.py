@@ -36,9 +36,8 @@ def _env_runs(config: E.EpisodeConfig, seed: int, policy: str) -> list[dict]:
         config.task,
         station=config.station,
         seed=seed,
-        wheel_noise=config.wheel_noise,
-        scan_noise=config.scan_noise,
         max_steps=config.max_steps,
+        **config.perturbations.perturbed(),
     )
     out = []
     for _ in range(RUNS):
@@ -64,7 +63,7 @@ def _env_runs(config: E.EpisodeConfig, seed: int, policy: str) -> list[dict]:
 
 
 def _runner_runs(config: E.EpisodeConfig, seed: int, policy: str) -> dict[int, tuple]:
-    initial, goals = draw_runs(config.task, "uniform", seed, RUNS)
+    initial, goals = draw_runs(config.task, "uniform", seed, RUNS, radius=config.start_radius)
     runner = BatchRunner(config, capacity=RUNS, threads=1)
     chosen = ScanPolicy() if policy == "scan" else None
     return {
@@ -72,11 +71,22 @@ def _runner_runs(config: E.EpisodeConfig, seed: int, policy: str) -> dict[int, t
     }
 
 
+WORLDS = {
+    "perfect": {},
+    "wheel noise": {"wheel_noise": 0.05},
+    "every perturbation": {"ray_dropout": 0.05, "sector_dropout": 0.3, "grazing_dropout": 0.5,
+                           "colour_noise": 0.2, "station_brightness": 0.9, "scan_noise": 0.01,
+                           "scan_noise_proportional": 0.01, "range_bias": 0.01,
+                           "range_scale": 0.01, "mount_yaw": 0.03, "wheel_noise": 0.05,
+                           "wheel_bias": 0.05, "lag_steps": 2, "start_radius": 1.5},
+}  # fmt: skip
+
+
 @pytest.mark.parametrize("task", ["fixed_goal", "ring_goal"])
-@pytest.mark.parametrize("noise", [0.0, 0.05])
+@pytest.mark.parametrize("world", list(WORLDS))
 @pytest.mark.parametrize("policy", ["expert", "scan"])
-def test_the_task_and_the_runner_play_the_same_episodes(task, noise, policy):
-    config = E.EpisodeConfig(task=task, station="poly", wheel_noise=noise)
+def test_the_task_and_the_runner_play_the_same_episodes(task, world, policy):
+    config = E.EpisodeConfig(task=task, station="poly", **WORLDS[world])
     env_runs = _env_runs(config, seed=4, policy=policy)
     runner_runs = _runner_runs(config, seed=4, policy=policy)
     ended_at_goal = 0
@@ -96,7 +106,7 @@ def test_the_task_and_the_runner_play_the_same_episodes(task, noise, policy):
         ends_at_goal = result["length"] == result["steps_to_goal"] + 1 + config.steps_after_goal
         assert env["at_goal"] == (result["reached"] and ends_at_goal)
         ended_at_goal += env["at_goal"]
-    if policy == "expert" and task == "fixed_goal" and noise == 0:
+    if policy == "expert" and task == "fixed_goal" and world == "perfect":
         assert ended_at_goal == RUNS  # the comparison covers episodes that end at the goal
 
 
@@ -152,7 +162,8 @@ def test_scan_noise_touches_only_hits_and_stays_in_range():
     config = E.EpisodeConfig(scan_noise=0.05)
     distance = np.full((1, 180), 1.5, np.float32)
     distance[0, :10] = 0.02
-    noisy = E.add_scan_noise(distance, config, np.array([0]), [np.random.default_rng(0)])
+    colour = np.zeros((1, 180, 3), np.uint8)
+    noisy, _ = E.perturb_scans(distance, colour, config, np.array([0]), [E.run_noise(config, 0, 0)])
     assert np.all(noisy[0, 10:] == 1.5)
     assert np.all((noisy[0, :10] >= 0) & (noisy[0, :10] <= 1.5))
     assert not np.array_equal(noisy[0, :10], distance[0, :10])

@@ -60,6 +60,7 @@ class DockingTask(base.Task):
         self.episode = -1
         self._fixed_goal = None if goal is None else check_goal(config.task, goal)
         self.goal = np.array(C.FIXED_GOAL)
+        self._goal_key: bytes | None = None  # the goal whose observation is kept
         self._expert = Expert(config.expert_config)
 
     @property
@@ -69,26 +70,40 @@ class DockingTask(base.Task):
     def initialize_episode(self, physics: Physics) -> None:
         self.episode += 1
         initial, self.goal = draw_run(
-            self.config.task, "uniform", self.seed, self.episode, self._fixed_goal
-        )
+            self.config.task, "uniform", self.seed, self.episode, self._fixed_goal,
+            self.config.start_radius,
+        )  # fmt: skip
         physics.set_robot_pose(*initial)
-        wheel, scan = E.noise_generators(self.config, self.seed, self.episode)
-        self._wheel_rngs, self._scan_rngs = [wheel], [scan]
+        self._noises = [E.run_noise(self.config, self.seed, self.episode)]
+        self._queue = E.command_queue(self.config, 1)
         self._t = np.zeros(1, dtype=np.int64)
         self._first_reached = np.full(1, -1, dtype=np.int64)
         self._done = self._at_goal = np.zeros(1, bool)
         self._expert.reset(1)
+        self._unlabelled: list[tuple[np.ndarray, ...]] = []  # states the expert awaits
         self._observe(physics)
 
     def _observe(self, physics: Physics) -> None:
-        """The scan, goal progress and the expert's label of the current state: once a step."""
+        """The scan and goal progress of the current state, once a step, and what the expert
+        needs to label it. The expert runs only when its label is asked for (`expert_action`):
+        it is most of a step's cost and no observation, reward or end depends on it. It is
+        stateful, so it is then fed every state since the last label, in order, exactly as if
+        it had run every step (the batched runner's labels, to the bit)."""
         pose = physics.robot_pose()[None]
-        distance, colour = physics.scan(self.config.colour_range)
-        self._scan = E.add_scan_noise(distance[None], self.config, _ONE, self._scan_rngs)[0], colour
+        distance, colour = physics.scan(self.config.colour_range, self._noises[0].mount_yaw)
+        seen = E.perturb_scans(distance[None], colour[None], self.config, _ONE, self._noises)
+        self._scan = seen[0][0], seen[1][0]
         reached = goal_reached(*pose_errors(pose, self.goal[None]))
         E.note_goal(self._first_reached, self._t, reached, _ALL)
-        sees = sees_station(colour[None])
-        self._label = self._expert(pose, self.goal[None], _ALL, sees_station=sees)[1][0]
+        self._unlabelled.append((pose, self.goal[None], sees_station(colour[None])))
+
+    def _catch_up_expert(self) -> np.ndarray:
+        """The expert's label of the current state, after feeding it every state not yet fed
+        (at most the episode's, since `initialize_episode` starts the expert afresh)."""
+        for pose, goal, sees in self._unlabelled:
+            self._label = self._expert(pose, goal, _ALL, sees_station=sees)[1][0]
+        self._unlabelled.clear()
+        return self._label
 
     def action_spec(self, physics: Physics) -> specs.BoundedArray:
         return specs.BoundedArray(
@@ -118,7 +133,9 @@ class DockingTask(base.Task):
             raise ValueError(
                 f"action must have shape (2,) (left, right in m/s), got {action.shape}"
             )
-        applied = E.apply_command(action[None], self.config, _ONE, self._wheel_rngs, what="action")
+        applied = E.apply_command(
+            action[None], self.config, _ONE, self._noises, queue=self._queue, what="action"
+        )
         physics.set_control(applied[0])
 
     def after_step(self, physics: Physics) -> None:
@@ -131,9 +148,16 @@ class DockingTask(base.Task):
         return collections.OrderedDict(
             scan_distance=distance.copy(),
             scan_colour=colour.copy(),
-            goal=E.goal_observation(self.goal),
+            goal=self._goal_observation(),
             privileged_robot_pose=physics.robot_pose(),
         )
+
+    def _goal_observation(self) -> np.ndarray:
+        """`E.goal_observation(self.goal)`, computed again only when the goal changes."""
+        key = self.goal.tobytes()
+        if key != self._goal_key:
+            self._goal_obs, self._goal_key = E.goal_observation(self.goal), key
+        return self._goal_obs.copy()
 
     def get_reward(self, physics: Physics) -> float:
         """In [0, 1]: 1 at the goal, falling with distance (10 cm scale) and heading error."""
@@ -147,8 +171,9 @@ class DockingTask(base.Task):
 
     def expert_action(self, physics: Physics) -> np.ndarray:
         """The omniscient expert's clamped wheel command at the current state (the label the
-        datasets record: the expert is evaluated once every step, whoever drives)."""
-        return self._label.copy()
+        datasets record: the expert sees every step, whoever drives, though it runs only when
+        asked)."""
+        return self._catch_up_expert().copy()
 
 
 def _check_seed(seed: object) -> None:
@@ -177,7 +202,9 @@ def load(
     config = replace(E.EpisodeConfig(task=task, station=station), **options)
     _check_seed(seed)
     return control.Environment(
-        Physics.load(station),
+        # The batched runner's model: the scan is cast once a control step (`Physics.scan`),
+        # so the 180 rangefinder sensors would only cost every substep.
+        Physics.load(station, rangefinders=False),
         DockingTask(config, seed, goal),
         time_limit=float("inf"),  # the episode's own rule ends it (episode.episode_done)
         control_timestep=C.CONTROL_TIMESTEP,

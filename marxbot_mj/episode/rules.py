@@ -3,8 +3,8 @@
 The dm_env task (`tasks.py`, a batch of one) and the batched runner (`runner.py`) both play
 episodes by these functions, so the two cannot disagree (tested step for step):
 
-* `apply_command` — validate, clip to +-0.30 m/s, multiply by the run's wheel noise;
-* `add_scan_noise` — the run's distance noise on the rays that hit;
+* `apply_command` — validate, clip to +-0.30 m/s, delay (lag), the run's wheel gains and noise;
+* `perturb_scans` — the run's scanner perturbations (`perturbations.py`);
 * `note_goal` and `episode_done` — goal progress and the end of a run;
 * `reward`.
 
@@ -25,6 +25,16 @@ from typing import Any
 import numpy as np
 
 from marxbot_mj.episode import tasks
+from marxbot_mj.episode.perturbations import (
+    ALWAYS_RECORDED,
+    PERTURBATION_FIELDS,
+    CommandQueue,
+    Perturbations,
+    RunNoise,
+    perturb_command,
+    perturb_scan,
+    scans_are_perturbed,
+)
 from marxbot_mj.expert import registry as experts
 from marxbot_mj.expert.config import ExpertConfig
 from marxbot_mj.fields import validate
@@ -47,8 +57,9 @@ def expert_config(name: str, task: str) -> ExpertConfig:
 
 
 @dataclass(frozen=True)
-class EpisodeConfig:
-    """What happens in an episode. Defaults are the paper's, except where marked ours."""
+class EpisodeConfig(Perturbations):
+    """What happens in an episode. Defaults are the paper's, except where marked ours; the
+    perturbations (`perturbations.py`) are its options too, all off by default."""
 
     task: str = field(
         default="fixed_goal",
@@ -72,25 +83,6 @@ class EpisodeConfig:
     steps_after_goal: int = field(
         default=C.STEPS_AFTER_GOAL,
         metadata={"help": "commands given after the step at which the goal is reached", "low": 0},
-    )
-    wheel_noise: float = field(
-        default=0.0,
-        metadata={
-            "help": "multiplicative uniform noise on each wheel command, e.g. 0.02 (Enki's +-2 %)",
-            "low": 0,
-            "below": 1,
-            "what": "a number",
-        },
-    )
-    scan_noise: float = field(
-        default=0.0,
-        metadata={
-            "help": "standard deviation (m) of Gaussian noise on the distance of each ray "
-            "that hits",
-            "low": 0,
-            "below": 1,
-            "what": "a standard deviation (m)",
-        },
     )
     colour_range: float = field(
         default=math.inf,
@@ -127,27 +119,25 @@ class EpisodeConfig:
         return json.loads(json.dumps(asdict(self.expert_config)))
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """As datasets and checkpoints record it: the perturbations that are on (and the two
+        noises every record has carried), in the order records always had."""
+        values = asdict(self)
+        order = ("task", "station", "max_steps", "steps_after_goal", *ALWAYS_RECORDED,
+                 "colour_range", "expert")  # fmt: skip
+        recorded = {k: values[k] for k in order}
+        return {**recorded, **{k: v for k, v in self.perturbed().items() if k not in recorded}}
+
+    @property
+    def perturbations(self) -> Perturbations:
+        return Perturbations(**{k: getattr(self, k) for k in PERTURBATION_FIELDS})
 
 
 # --- per-run random streams: the same for a run whichever way it is played --------------------
 
 
-def wheel_noise_seed(seed: int, run: int) -> np.random.SeedSequence:
-    return np.random.SeedSequence([seed, run, 1])
-
-
-def scan_noise_seed(seed: int, run: int) -> np.random.SeedSequence:
-    return np.random.SeedSequence([seed, run, 2])
-
-
-def noise_generators(
-    config: EpisodeConfig, seed: int, run: int
-) -> tuple[np.random.Generator | None, np.random.Generator | None]:
-    """The run's wheel-noise and scan-noise generators (None where that noise is off)."""
-    wheel = np.random.default_rng(wheel_noise_seed(seed, run)) if config.wheel_noise else None
-    scan = np.random.default_rng(scan_noise_seed(seed, run)) if config.scan_noise else None
-    return wheel, scan
+def run_noise(config: EpisodeConfig, seed: int, run: int) -> RunNoise:
+    """The run's perturbation generators and per-run draws (`perturbations.RunNoise`)."""
+    return RunNoise(config, seed, run)
 
 
 # --- the rules, batched over N runs ------------------------------------------------------------
@@ -157,15 +147,16 @@ def apply_command(
     command: np.ndarray,
     config: EpisodeConfig,
     rows: np.ndarray,
-    wheel_rngs: list[np.random.Generator | None],
+    noises: list[RunNoise | None],
     *,
+    queue: CommandQueue | None = None,
     what: str = "the policy's command",
 ) -> np.ndarray:
     """(N, 2) wheel speeds actually sent to the motors, from the commands of N runs, of which
-    `rows` are running: refused unless finite there, clipped to +-0.30 m/s, then each running
-    row multiplied by (1 + U(-1, 1) * wheel_noise) drawn from its own generator."""
+    `rows` are running: refused unless finite there, clipped to +-0.30 m/s, delayed by `queue`
+    (the lag), then each running row through its run's wheel gains and noise."""
     command = np.asarray(command, np.float64)
-    n = len(wheel_rngs)
+    n = len(noises)
     if command.shape != (n, 2):
         raise ValueError(
             f"{what} must be wheel speeds of shape ({n}, 2) (left, right in m/s for each of "
@@ -178,31 +169,46 @@ def apply_command(
             f"{command[bad[0]].tolist()}"
         )
     command = np.clip(command, -C.MAX_WHEEL_SPEED, C.MAX_WHEEL_SPEED)
-    if not config.wheel_noise:
+    if queue is not None:
+        command = queue.push(command, rows)
+    if not (config.wheel_noise or config.wheel_bias):
         return command
     applied = command.copy()
     for i in rows:
-        applied[i] *= 1 + wheel_rngs[i].uniform(-1, 1, 2) * config.wheel_noise
+        applied[i] = perturb_command(command[i], config, noises[i])
     return applied
 
 
-def add_scan_noise(
+def command_queue(config: EpisodeConfig, n: int) -> CommandQueue | None:
+    """The lag's queue for N slots, or None without lag."""
+    return CommandQueue(n, config.lag_steps) if config.lag_steps else None
+
+
+def perturb_scans(
     distance: np.ndarray,
+    colour: np.ndarray,
     config: EpisodeConfig,
     rows: np.ndarray,
-    scan_rngs: list[np.random.Generator | None],
-) -> np.ndarray:
-    """Distances (N, 180) with the run's Gaussian noise on the rays that hit, kept within
-    [0, range]; misses stay at the range. A fixed 180 draws per step, hit or not, so a run's
-    stream does not depend on what it saw."""
-    if not config.scan_noise:
-        return distance
-    noisy = distance.copy()
+    noises: list[RunNoise | None],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Scans (N, 180) and (N, 180, 3) as the perturbed scanner reports them on the running
+    `rows` (`perturbations.perturb_scan`); unperturbed, the same arrays."""
+    if not scans_are_perturbed(config):
+        return distance, colour
+    distance, colour = distance.copy(), colour.copy()
     for i in rows:
-        draw = scan_rngs[i].normal(0.0, config.scan_noise, C.SCAN_RAYS).astype(np.float32)
-        hit = distance[i] < C.SCAN_RANGE
-        noisy[i, hit] = np.clip(distance[i, hit] + draw[hit], 0.0, C.SCAN_RANGE)
-    return noisy
+        distance[i], colour[i] = perturb_scan(distance[i], colour[i], config, noises[i])
+    return distance, colour
+
+
+def scan_poses(poses: np.ndarray, rows: np.ndarray, noises: list[RunNoise | None]) -> np.ndarray:
+    """The poses the scans are cast from: the robot's, yawed by each run's scanner mount."""
+    offsets = [noises[i].mount_yaw if noises[i] is not None else 0.0 for i in rows]
+    if not any(offsets):
+        return poses
+    poses = poses.copy()
+    poses[rows, 2] += offsets
+    return poses
 
 
 def note_goal(
@@ -242,9 +248,11 @@ __all__ = [
     "DEFAULT_EXPERT",
     "EpisodeConfig",
     "expert_config",
-    "noise_generators",
+    "run_noise",
     "apply_command",
-    "add_scan_noise",
+    "command_queue",
+    "perturb_scans",
+    "scan_poses",
     "note_goal",
     "episode_done",
     "reward",

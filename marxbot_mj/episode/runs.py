@@ -66,10 +66,12 @@ def _clear_pose(
             return np.array([xy[0], xy[1], float(wrap_angle(yaw))])
 
 
-def sample_initial_pose(goal: np.ndarray, random: np.random.RandomState) -> np.ndarray:
-    """(3,) pose uniform over the 1.8 m disc around the goal, heading uniform, clear of the
-    station by 1 cm (the original did not reject overlaps; we do)."""
-    return _clear_pose(goal, random, C.INITIAL_RADIUS, lambda r: r.uniform(0.0, 2 * math.pi))
+def sample_initial_pose(
+    goal: np.ndarray, random: np.random.RandomState, radius: float = C.INITIAL_RADIUS
+) -> np.ndarray:
+    """(3,) pose uniform over the disc of `radius` (the paper's 1.8 m) around the goal, heading
+    uniform, clear of the station by 1 cm (the original did not reject overlaps; we do)."""
+    return _clear_pose(goal, random, radius, lambda r: r.uniform(0.0, 2 * math.pi))
 
 
 def sample_near_goal_pose(goal: np.ndarray, random: np.random.RandomState) -> np.ndarray:
@@ -104,14 +106,19 @@ def check_goal(task: str, goal: Sequence[float]) -> np.ndarray:
 
 
 def draw_run(
-    task: str, initial_poses: str, seed: int, run: int, goal: Sequence[float] | None = None
+    task: str,
+    initial_poses: str,
+    seed: int,
+    run: int,
+    goal: Sequence[float] | None = None,
+    radius: float = C.INITIAL_RADIUS,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The start pose and goal pose, (3,) each, of run `run` of a seed; `goal` (checked by
-    `check_goal`) in place of the drawn one."""
+    `check_goal`) in place of the drawn one; uniform starts within `radius` of the goal."""
     random = np.random.RandomState(np.random.MT19937(run_seed(seed, run)))
     goal = sample_goal(task, random) if goal is None else check_goal(task, goal)
     if initial_poses == "uniform":
-        initial = sample_initial_pose(goal, random)
+        initial = sample_initial_pose(goal, random, radius)
     elif initial_poses == "near-goal":
         initial = sample_near_goal_pose(goal, random)
     else:
@@ -134,19 +141,26 @@ def demo_pose(goal: np.ndarray, r: float, bearing: float, heading: float) -> np.
 def check_run_set(config: GenerateConfig) -> None:
     """Draw every start and goal of `config` and refuse one the runner would refuse, before
     anything is simulated (a command runs all its run sets' checks first)."""
+    episode = config.episode
     initial, goals = draw_runs(
-        config.episode.task, config.initial_poses, config.seed, config.runs, config.goal
-    )
+        episode.task, config.initial_poses, config.seed, config.runs, config.goal,
+        episode.start_radius,
+    )  # fmt: skip
     check_poses(initial, name=f"{config.initial_poses} start")
 
 
 def draw_runs(
-    task: str, initial_poses: str, seed: int, runs: int, goal: Sequence[float] | None = None
+    task: str,
+    initial_poses: str,
+    seed: int,
+    runs: int,
+    goal: Sequence[float] | None = None,
+    radius: float = C.INITIAL_RADIUS,
 ) -> tuple[np.ndarray, ...]:
     """Start and goal poses (runs, 3) each of runs 0 .. runs - 1 (all aiming at `goal` if
-    given)."""
+    given; uniform starts within `radius`)."""
     check_initial_poses(initial_poses, runs)
-    pairs = [draw_run(task, initial_poses, seed, i, goal) for i in range(runs)]
+    pairs = [draw_run(task, initial_poses, seed, i, goal, radius) for i in range(runs)]
     return np.array([p[0] for p in pairs]).reshape(runs, 3), np.array(
         [p[1] for p in pairs]
     ).reshape(runs, 3)

@@ -164,8 +164,11 @@ class DockingVectorEnv(VectorEnv):
         """Begin each env's current episode of its own seed stream in its slot."""
         runs = self._episodes[envs]
         seeds = [self._seeds[i] for i in envs]
-        task = self.config.task
-        pairs = [draw_run(task, "uniform", s, int(k)) for s, k in zip(seeds, runs, strict=True)]
+        task, radius = self.config.task, self.config.start_radius
+        pairs = [
+            draw_run(task, "uniform", s, int(k), radius=radius)
+            for s, k in zip(seeds, runs, strict=True)
+        ]
         initial = np.array([p[0] for p in pairs]).reshape(len(envs), 3)
         goals = np.array([p[1] for p in pairs]).reshape(len(envs), 3)
         self._runner.reset(initial, goals, runs, np.array(seeds, dtype=object), slots=envs)

@@ -104,8 +104,9 @@ def generate(
     check_resources(config.runs, Path(out).absolute())
     episode = config.episode
     initial, goals = draw_runs(
-        episode.task, config.initial_poses, config.seed, config.runs, config.goal
-    )
+        episode.task, config.initial_poses, config.seed, config.runs, config.goal,
+        episode.start_radius,
+    )  # fmt: skip
     splits = split_assignment(config.runs, config.seed)
     run_state = run_ids(config.seed, config.runs)
     runner = make_runner(config, threads, slots)
@@ -273,7 +274,10 @@ def simulate_range(
     episode = config.episode
     order = range(start, stop)
     poses = [
-        draw_run(episode.task, config.initial_poses, config.seed, i, config.goal) for i in order
+        draw_run(
+            episode.task, config.initial_poses, config.seed, i, config.goal, episode.start_radius
+        )
+        for i in order
     ]
     initial = np.array([p[0] for p in poses]).reshape(-1, 3)
     goals = np.array([p[1] for p in poses]).reshape(-1, 3)

@@ -86,8 +86,8 @@ class Rollout:
         self.first_reached = np.full(n, -1, dtype=np.int64)
         self.goals = np.zeros((n, 3))
         self.contact = np.zeros(n, bool)
-        self.wheel_rngs: list[np.random.Generator | None] = [None] * n
-        self.scan_rngs: list[np.random.Generator | None] = [None] * n
+        self.noises: list[E.RunNoise | None] = [None] * n  # each run's perturbation streams
+        self.queue = E.command_queue(config, n)
         self.distance = np.zeros((n, C.SCAN_RAYS), np.float32)
         self.colour = np.zeros((n, C.SCAN_RAYS, 3), np.uint8)
         self.step_values: dict[str, np.ndarray] = {}
@@ -105,9 +105,9 @@ class Rollout:
         self.run_of[slots], self.t[slots], self.first_reached[slots] = runs, 0, -1
         self.goals[slots], self.contact[slots] = goals, False
         for slot, run, seed in zip(slots, runs, seeds, strict=True):
-            self.wheel_rngs[slot], self.scan_rngs[slot] = E.noise_generators(
-                self.config, int(seed), int(run)
-            )
+            self.noises[slot] = E.run_noise(self.config, int(seed), int(run))
+        if self.queue is not None:
+            self.queue.reset(slots)
         self.expert.reset_slots(slots)
         self.backend.reset(slots, initial)
 
@@ -122,17 +122,20 @@ class Rollout:
         rows = np.flatnonzero(active)
         poses = self.backend.poses(self.n)
         colour_range = self.config.colour_range
+        scanned_from = E.scan_poses(poses, rows, self.noises)
         if len(rows) == self.n:
-            distance, colour = self.backend.scan(rows, poses, colour_range)
+            distance, colour = self.backend.scan(rows, scanned_from, colour_range)
         else:
             distance, colour = self.distance, self.colour
-            distance[rows], colour[rows] = self.backend.scan(rows, poses[rows], colour_range)
-        distance = E.add_scan_noise(distance, self.config, rows, self.scan_rngs)
+            distance[rows], colour[rows] = self.backend.scan(rows, scanned_from[rows], colour_range)
         self.distance, self.colour = distance, colour
+        # The expert knows the true poses and searches on the clean scan: its labels stay right.
+        sees = sees_station(colour)
+        distance, colour = E.perturb_scans(distance, colour, self.config, rows, self.noises)
         pos_err, head_err = pose_errors(poses, self.goals)
         reached = goal_reached(pos_err, head_err)
         E.note_goal(self.first_reached, self.t, reached, active)
-        raw, clamped = self.expert(poses, self.goals, active, sees_station=sees_station(colour))
+        raw, clamped = self.expert(poses, self.goals, active, sees_station=sees)
         self.step_values = {
             "scan_distance": distance,
             "scan_colour": colour,
@@ -158,7 +161,7 @@ class Rollout:
         rows = np.flatnonzero(self.active)
         if command is None:
             command = self.step_values["expert_command_clamped"].astype(np.float64)
-        applied = E.apply_command(command, self.config, rows, self.wheel_rngs)
+        applied = E.apply_command(command, self.config, rows, self.noises, queue=self.queue)
         self.step_values["applied_command"] = applied
         self.backend.step(rows, applied[rows])
         self.contact = self.backend.contacts(self.n)

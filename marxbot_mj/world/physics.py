@@ -20,8 +20,11 @@ class Physics(dm_mujoco.Physics):
     """The scene with one marXbot. Poses are (x, y, yaw) in the station (= world) frame."""
 
     @classmethod
-    def load(cls, station: str = "mono") -> Physics:
-        return cls.from_model(wrapper.MjModel(build_model(station)))
+    def load(cls, station: str = "mono", *, rangefinders: bool = True) -> Physics:
+        """The scene with `station`. Without `rangefinders` its model is the batched runner's
+        (`build_model(station, rangefinders=False)`): the 180 MJCF rangefinder sensors, which
+        MuJoCo would evaluate on every substep, are left out; `scan()` never reads them."""
+        return cls.from_model(wrapper.MjModel(build_model(station, rangefinders=rangefinders)))
 
     def _ids(self) -> dict[str, int]:
         # Looked up once per physics; dm_control reloads keep the same model layout.
@@ -34,6 +37,7 @@ class Physics(dm_mujoco.Physics):
                 "root_qvel": m.jnt_dofadr[mujoco.mj_name2id(m, obj.mjOBJ_JOINT, C.ROOT_JOINT)],
             }
             self._rest_z = resting_height(m)
+            self._pose_key, self._pose = b"", np.zeros(3)
             # The runner's scanner, so that both scan alike to the bit (a copy of this physics
             # made by dm_control keeps the model, so the station is known by its colours).
             geoms = [mujoco.mj_name2id(m, obj.mjOBJ_GEOM, name) for name in C.STATION_GEOMS]
@@ -45,7 +49,13 @@ class Physics(dm_mujoco.Physics):
         """(3,) x, y (m), yaw (rad)."""
         ids = self._ids()
         qpos = self.data.qpos[ids["root_qpos"] : ids["root_qpos"] + 7]
-        return np.array([qpos[0], qpos[1], float(yaw_from_quat(qpos[3:7]))])
+        # A dm_env step asks for the pose several times: it is a function of the root's qpos
+        # alone, so it is kept with those exact bytes and computed again when they change.
+        key = qpos.tobytes()
+        if key != self._pose_key:
+            self._pose = np.array([qpos[0], qpos[1], float(yaw_from_quat(qpos[3:7]))])
+            self._pose_key = key
+        return self._pose.copy()
 
     def set_robot_pose(self, x: float, y: float, yaw: float) -> None:
         """Place the robot level on the floor at rest; raises ValueError for a pose off it."""
@@ -82,11 +92,16 @@ class Physics(dm_mujoco.Physics):
         """Whether the robot touched the station in the last substep (contact sensor)."""
         return bool(self.named.data.sensordata[C.STATION_CONTACT_SENSOR][0] > 0)
 
-    def scan(self, colour_range: float = C.SCAN_RANGE) -> tuple[np.ndarray, np.ndarray]:
+    def scan(
+        self, colour_range: float = C.SCAN_RANGE, mount_yaw: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The scanner's readings: distance (180,) float32 in m, colour (180, 3) uint8 RGB (of
-        surfaces within `colour_range`: see `scanner.scan_from_hits`)."""
+        surfaces within `colour_range`: see `scanner.scan_from_hits`), the scanner's mount
+        yawed by `mount_yaw` (rad) from the robot's heading."""
         self._ids()
-        distance, colour = self._scanner.scan(
-            self.robot_pose()[None], np.array([self.robot_height()]), colour_range
-        )
+        pose = self.robot_pose()[None]
+        if mount_yaw:
+            pose = pose.copy()
+            pose[0, 2] += mount_yaw
+        distance, colour = self._scanner.scan(pose, np.array([self.robot_height()]), colour_range)
         return distance[0], colour[0]

@@ -7,8 +7,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from marxbot_mj.episode.perturbations import Perturbations
 from marxbot_mj.expert import registry as experts
 from marxbot_mj.fields import validate
+from training.fit.augment import check_augment
 from training.net.config import SCHEMA, ModelConfig, read_schema
 
 LOSSES = ("mse", "smooth_l1")
@@ -102,6 +104,10 @@ class TrainConfig:
                   "epochs on the true poses (training.fit.control_fit); 0 keeps the jointly "
                   "trained head (in a new run)", "low": 0, "group": "pose"},
     )  # fmt: skip
+    augment: Perturbations = field(
+        default_factory=Perturbations
+    )  # scan perturbations drawn afresh on every batch (training.fit.augment); the options
+    # are the perturbations' own (--ray-dropout ...): only the scan-side ones apply
     turn_scans: bool = field(
         default=False,
         metadata={"help": "for a network that estimates the station's pose (--goal-join pose): "
@@ -178,6 +184,9 @@ class TrainConfig:
             raise ValueError(
                 f"near_goal_weight weighs the MSE; with --loss {self.loss} use --near-goal-weight 1"
             )
+        if not isinstance(self.augment, Perturbations):
+            raise ValueError("augment must be a Perturbations")
+        check_augment(self.augment.perturbed())
         if self.turn_scans and not self.model.estimates_pose:
             raise ValueError(
                 "turn_scans turns the station's estimate back, so it needs a network that "
@@ -186,7 +195,8 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Every field, and the schema they are written in (`from_dict` reads older ones)."""
-        return {**asdict(self), "model": self.model.to_dict(), "schema": SCHEMA}
+        return {**asdict(self), "model": self.model.to_dict(), "augment": self.augment.perturbed(),
+                "schema": SCHEMA}  # fmt: skip
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
@@ -196,6 +206,7 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown train config keys {sorted(unknown)}")
         model = ModelConfig.from_dict(data.pop("model", {}))
+        data["augment"] = Perturbations(**data.get("augment", {}))
         if schema == 1 and model.estimates_pose and "control_expert" not in data:
             data["control_expert"] = "recorded"  # written before the option: what it did then
         return cls(model=model, **data)

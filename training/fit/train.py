@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from marxbot_mj.data.output import claim
 from marxbot_mj.episode.rules import EpisodeConfig
+from training.fit.augment import augment_batch
 from training.fit.config import TrainConfig
 from training.fit.control_fit import fitted_labels
 from training.fit.data import channel_stats, load_splits, open_dataset
@@ -160,9 +161,11 @@ def _train_epoch(model, optimizer, loss_fn, data, z_target, shuffle, config, epo
     model.train()
     started, total, seen = time.perf_counter(), 0.0, 0
     step = (epoch - 1) * steps_per_epoch
+    augment = config.augment.perturbed()
     for scan, goal, target in data.batches(config.batch_size, shuffle, z_target):
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(config, step, total_steps)
+        scan = augment_batch(scan, augment, shuffle)  # unchanged without --ray-dropout etc.
         turns = None
         if config.turn_scans:  # a fresh heading per sample and epoch, from the seed
             turns = torch.randint(SCAN_SIZE, (len(scan),), generator=shuffle, device=scan.device)

@@ -189,6 +189,7 @@ def _rounds(
                 runs=config.eval_runs, seed=config.eval_seed, demos=False, figures=False
             ),
             threads=threads,
+            perturbations=config.episode.perturbations,  # the rounds' world, as their data's
         )
         learned = metrics["learned"]
         row = {

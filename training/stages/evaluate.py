@@ -23,6 +23,7 @@ from typing import Any
 
 from marxbot_mj.data.dataset import Dataset
 from marxbot_mj.data.output import OutputKind, claim, write_json_atomic
+from marxbot_mj.episode.perturbations import Perturbations
 from marxbot_mj.episode.rules import EpisodeConfig
 from marxbot_mj.episode.runs import DEMO_POSES, GenerateConfig, check_run_set
 from marxbot_mj.metrics.closed_loop import closed_loop_metrics
@@ -68,21 +69,29 @@ def evaluate(
     threads: int = 0,
     name: str | None = None,
     overwrite: bool = False,
+    perturbations: Perturbations | None = None,
 ) -> dict[str, Any]:
     """Drive `checkpoint`'s network from `config.runs` starts and the expert from the same; write
     metrics, figures and recordings into `out`; return the metrics. Finished parts are reused
     (`overwrite`: replace what an earlier evaluation wrote there instead). `name`: what to call
-    the network in progress bars and recordings (default: its kind, e.g. 'maxpool+dropout')."""
+    the network in progress bars and recordings (default: its kind, e.g. 'maxpool+dropout').
+    `perturbations`: the world the runs play in, in place of the training data's (None: as the
+    data were made); metrics.json records those that are on."""
     config = config or EvaluateConfig()
     out = Path(out)
     with claim(out, EVALUATION, overwrite=overwrite) as output:
-        metrics = _evaluate(checkpoint, out, config, threads, name)
+        metrics = _evaluate(checkpoint, out, config, threads, name, perturbations)
         output.finish()
     return metrics
 
 
 def _evaluate(
-    checkpoint: str | Path, out: Path, config: EvaluateConfig, threads: int, name: str | None
+    checkpoint: str | Path,
+    out: Path,
+    config: EvaluateConfig,
+    threads: int,
+    name: str | None,
+    perturbations: Perturbations | None,
 ) -> dict[str, Any]:
     from training.stages.policy import NetworkPolicy
 
@@ -97,7 +106,8 @@ def _evaluate(
     name = f"{name or ModelConfig.from_dict(policy.info['model']).name} ({digest})"
     # The episode the training data played (its scanner settings above all), at `station`.
     trained_episode = trained_on.get("episode", {})
-    episode = EpisodeConfig(**{**trained_episode, "task": task, "station": station})
+    world = asdict(perturbations) if perturbations is not None else {}
+    episode = EpisodeConfig(**{**trained_episode, "task": task, "station": station, **world})
     runs = (
         len(DEMO_POSES[config.initial_poses]) if config.initial_poses in DEMO_POSES else config.runs
     )
@@ -112,7 +122,8 @@ def _evaluate(
             demo_dirs[demo] = _run_pair(demo_config, policy, name, out / demo, threads, demo)
 
     try:
-        return _report(checkpoint, out, config, (digest, task, station, trained_on), demo_dirs)
+        about = (digest, task, station, trained_on, episode.perturbed())
+        return _report(checkpoint, out, config, about, demo_dirs)
     except (ValueError, OSError) as error:  # the runs are committed: say how to go on
         kept = (
             f"every run set simulated so far is kept in {out}: run the same command again to go "
@@ -126,7 +137,7 @@ def _evaluate(
 
 def _report(checkpoint, out: Path, config: EvaluateConfig, about: tuple, demo_dirs: dict):
     """metrics.json, figures and recordings of the simulated run sets."""
-    digest, task, station, trained_on = about
+    digest, task, station, trained_on, perturbed = about
     expert_dir, learned_dir = out / "expert", out / "learned"
     expert, learned = Dataset.open(expert_dir), Dataset.open(learned_dir)
     metrics = {
@@ -136,6 +147,7 @@ def _report(checkpoint, out: Path, config: EvaluateConfig, about: tuple, demo_di
         "station": station,
         "trained_on_station": trained_on["station"],
         "config": asdict(config),
+        "perturbations": perturbed,
         "learned": closed_loop_metrics(learned, reference=expert),
         "expert": closed_loop_metrics(expert, reference=expert),
     }

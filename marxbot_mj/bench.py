@@ -16,20 +16,8 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
+from marxbot_mj.data.provenance import cpu_name
 from marxbot_mj.world import constants as C
-
-
-def cpu_name() -> str:
-    """The CPU's model name (the rates differ 2x between this project's two kinds of VM),
-    else the architecture."""
-    try:
-        with open("/proc/cpuinfo") as info:
-            for line in info:
-                if line.startswith("model name"):
-                    return f"{line.split(':', 1)[1].strip()} ({platform.machine()})"
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def machine() -> dict[str, Any]:

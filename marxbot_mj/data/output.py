@@ -23,14 +23,14 @@ import fcntl
 import fnmatch
 import json
 import os
-import shlex
 import shutil
-import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
+
+from marxbot_mj.data.provenance import command_line
 
 MANIFEST_NAME = "manifest.json"
 LOCK_NAME = "writer.lock"
@@ -54,11 +54,6 @@ class OutputKind:
     entries: tuple[str, ...]
     resumable: bool = False
     legacy: Callable[[Path], bool] | None = None
-
-
-def command_line() -> str:
-    """The command that is writing, as a user would type it."""
-    return shlex.join(["marxbot-mj", *sys.argv[1:]]) if sys.argv[1:] else shlex.join(sys.argv)
 
 
 def read_manifest(folder: Path) -> dict[str, Any] | None:

@@ -23,6 +23,7 @@ from typing import Any
 
 from marxbot_mj.data.dataset import Dataset
 from marxbot_mj.data.output import OutputKind, claim, write_json_atomic
+from marxbot_mj.data.provenance import provenance
 from marxbot_mj.episode.perturbations import Perturbations
 from marxbot_mj.episode.rules import EpisodeConfig
 from marxbot_mj.episode.runs import DEMO_POSES, GenerateConfig, check_run_set
@@ -148,6 +149,7 @@ def _report(checkpoint, out: Path, config: EvaluateConfig, about: tuple, demo_di
         "trained_on_station": trained_on["station"],
         "config": asdict(config),
         "perturbations": perturbed,
+        "provenance": provenance(),
         "learned": closed_loop_metrics(learned, reference=expert),
         "expert": closed_loop_metrics(expert, reference=expert),
     }

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from marxbot_mj.data.output import OutputKind, claim, write_json_atomic
+from marxbot_mj.data.provenance import provenance
 from marxbot_mj.episode.perturbations import Perturbations
 from training.stages.config import EvaluateConfig
 from training.stages.evaluate import evaluate
@@ -109,7 +110,8 @@ def run_robustness(
                 "learned": _row(metrics, "learned"),
                 "expert": _row(metrics, "expert"),
             }
-        record = {"model": str(model), "runs": runs, "seed": seed, "cells": results}
+        record = {"model": str(model), "runs": runs, "seed": seed, "provenance": provenance(),
+                  "cells": results}  # fmt: skip
         write_json_atomic(out / "robustness.json", record)
         figures = [_figure(sweep, results, out / "figures") for sweep in SWEEPS
                    if any(k.startswith(f"{sweep.option}=") for k in results)]  # fmt: skip

@@ -73,7 +73,7 @@ class QualityBench:
     target: str = field(
         default=PAPER_LABELS["target"],
         metadata={"help": "the label learned: the law's wheel speeds before the clamp (as the "
-                  "paper's table was, docs/BENCHMARKS.md), or the clamped label our recipe "
+                  "paper's R² values were, docs/BENCHMARKS.md), or the clamped label our recipe "
                   "learns (expert_command_clamped)", "choices": TARGETS},
     )  # fmt: skip
 

@@ -13,7 +13,8 @@ TOOLS = Path(__file__).resolve().parent.parent / "tools"
 
 
 @pytest.mark.parametrize(
-    "script", ["expert_eval.py", "fingerprint.py", "unicycle_study.py", "verify_cost.py"]
+    "script",
+    ["expert_eval.py", "fingerprint.py", "unicycle_study.py", "verify_cost.py", "card_report.py"],
 )
 def test_a_tool_answers_help(script):
     done = subprocess.run(

@@ -1,5 +1,6 @@
 """Closed-loop evaluation: the learned network drives the robot, beside the expert from the same
-starts, through the same batched runner (one batched forward pass per control step).
+starts, through the same batched runner (the network on fixed 64-row chunks each control step,
+so a run ends the same whatever runs share its batch).
 
 Output folder::
 
@@ -196,7 +197,7 @@ def headline(metrics: dict[str, Any], name: str = "learned") -> str:
         f"paper ({metrics['station']}): about {paper[0] * 100:g} cm / {paper[1]:g} rad, no success "
         "rate given"
         if paper
-        else "the paper gives no closed-loop figure for this task"
+        else "the paper gives a trajectory figure for this task, no closed-loop number"
     )
     return (
         f"{name}: docking (2 cm, 5°) {m['success_docking']:.1%}, strict (1 mm, 0.5°) "

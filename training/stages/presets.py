@@ -18,6 +18,10 @@ DEFAULT_OUT = Path("logs/experiments")
 DEFAULT_DATA = Path("logs/datasets")
 
 # The paper's validation-set scores (docs/PAPER.md), "R²" = the original's squared correlation.
+# The paper's R² (the original's squared correlation) per network, linear / angular. Its text
+# gives the angular values of the three monochrome rows (0.54 -> 0.64 -> 0.58); the linear values
+# and the polychrome row are the legends of its regression figures (the original repository's
+# report/images/experiments/{1,2,3}/regression-validation*.png). It has no table of them.
 PAPER_R2 = {
     "baseline": (0.997, 0.538),
     "maxpool+dropout": (0.995, 0.639),

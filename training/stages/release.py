@@ -71,28 +71,72 @@ def release(
     return out
 
 
-def _card(
-    name: str, folder: Path, info: dict, metrics: dict, reproduce: list[str], notes: list[str]
-) -> str:
-    model = ModelConfig.from_dict(info["model"])
-    train, data, episode = info["train"], info["dataset"], info["dataset"].get("episode", {})
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def closed_loop_section(metrics: dict, name: str, seed_role: str) -> str:
+    """A card's closed-loop table from an evaluation's metrics.json, its seed's role named."""
     learned, expert = metrics["learned"], metrics["expert"]
     position = learned["final_position_error_m"]
     heading = learned["final_heading_error_rad"]
-
-    def pct(x: float) -> str:
-        return f"{100 * x:.1f} %"
-
     rows = [
-        ("docking (2 cm, 5°)", pct(learned["success_docking"])),
-        ("strict (1 mm, 0.5°)", pct(learned["success_strict"])),
+        ("docking (2 cm, 5°)", _pct(learned["success_docking"])),
+        ("strict (1 mm, 0.5°)", _pct(learned["success_strict"])),
         ("final position error, median / p90", f"{position['median'] * 1000:.1f} mm / "
          f"{position['p90'] * 1000:.1f} mm"),  # fmt: skip
         ("final heading error, median", f"{math.degrees(heading['median']):.2f}°"),
-        ("touched the station", pct(learned["station_contact_fraction"])),
+        ("touched the station", _pct(learned["station_contact_fraction"])),
         ("the expert from the same starts: docking / strict",
-         f"{pct(expert['success_docking'])} / {pct(expert['success_strict'])}"),
+         f"{_pct(expert['success_docking'])} / {_pct(expert['success_strict'])}"),
     ]  # fmt: skip
+    return "\n".join([
+        "## Closed loop",
+        "",
+        f"{learned['runs']} runs from starts drawn with seed {metrics['config']['seed']} "
+        f"({seed_role}):",
+        "",
+        "| metric | value |",
+        "|---|---|",
+        *[f"| {k} | {v} |" for k, v in rows],
+        "",
+        headline(metrics, name) + ".",
+        "",
+    ])  # fmt: skip
+
+
+def robustness_section(record: dict) -> str:
+    """A card's robustness table from `marxbot-mj robustness`'s robustness.json."""
+    lines = [
+        "## Robustness",
+        "",
+        f"`marxbot-mj robustness`, {record['runs']} runs per cell from the starts of seed "
+        f"{record['seed']} (docs/ROBUSTNESS.md; docs/results/SEEDS.md):",
+        "",
+        "| perturbation | docking | strict | touched the station | expert docking |",
+        "|---|---|---|---|---|",
+    ]
+    for cell, values in record["cells"].items():
+        learned, expert = values["learned"], values["expert"]
+        lines.append(
+            f"| {cell} | {_pct(learned['success_docking'])} | {_pct(learned['success_strict'])} "
+            f"| {_pct(learned['station_contact_fraction'])} | "
+            f"{_pct(expert['success_docking'])} |"
+        )
+    return "\n".join([*lines, ""])
+
+
+def _card(
+    name: str,
+    folder: Path,
+    info: dict,
+    metrics: dict,
+    reproduce: list[str],
+    notes: list[str],
+    seed_role: str = "its role: docs/results/SEEDS.md",
+) -> str:
+    model = ModelConfig.from_dict(info["model"])
+    train, data, episode = info["train"], info["dataset"], info["dataset"].get("episode", {})
     dagger = "none" if not info.get("init_from") and len(data.get("paths", [])) <= 1 else (
         f"{len(data['paths']) - 1} round{'s' * (len(data['paths']) > 2)} (data aggregated from "
         f"{len(data['paths'])} datasets)"
@@ -106,20 +150,11 @@ def _card(
         f"'{episode.get('expert', '?')}' expert.",
         "",
         "```bash",
-        f"marxbot-mj evaluate --model {folder.as_posix()} --runs 500 --seed S --out logs/eval/S",
+        f"marxbot-mj evaluate --model {folder.as_posix()} --runs 500 --seed 5 "
+        f"--out logs/eval/{name}-5",
         "```",
         "",
-        "## Closed loop",
-        "",
-        f"{learned['runs']} runs from starts drawn with seed {metrics['config']['seed']} "
-        "(a seed used for nothing else):",
-        "",
-        "| metric | value |",
-        "|---|---|",
-        *[f"| {k} | {v} |" for k, v in rows],
-        "",
-        headline(metrics, name) + ".",
-        "",
+        closed_loop_section(metrics, name, seed_role),
         "## Data and training",
         "",
         f"* Data: {_runs(data)} of the episode {json.dumps(episode)}.",

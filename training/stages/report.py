@@ -15,9 +15,10 @@ from marxbot_mj.bench import cpu_name
 from training.stages.presets import PAPER_R2, Preset
 
 _PAPER_CLOSED_LOOP = (
-    "The paper reports no closed-loop success rate; read off its figures, the learned monochrome "
-    "controller ends about 4 cm / 0.12 rad from the goal (median) and never meets the 1 mm / 0.5° "
-    "tolerance, the polychrome one about 1.5 cm / 0.05 rad."
+    "The paper reports no closed-loop success rate. Read off its distances-from-goal figures, the "
+    "learned monochrome controller ends about 4 cm / 0.12 rad from the goal (median) and the "
+    "polychrome one about 1.5 cm / 0.05 rad; its text says the monochrome controller ends "
+    '"ultimately reaching the goal pose".'
 )
 
 
@@ -278,7 +279,9 @@ def write_report(
         "",
         "R² (ours) is the coefficient of determination 1 − SS_res/SS_tot; *orig. R²* is what the "
         "original project called R² (the squared correlation of prediction and target), the number "
-        "in the paper's table. Linear velocity (l + r)/2, angular (r − l)/0.15.",
+        "the paper gives (its text gives the angular values, its regression figures' legends "
+        "the linear ones and the polychrome row). Linear velocity (l + r)/2, angular "
+        "(r − l)/0.15.",
         "",
         *_offline_rows(preset, results),
         "",

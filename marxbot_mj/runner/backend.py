@@ -32,3 +32,28 @@ class SimulationBackend(Protocol):
 
     def contacts(self, n: int) -> np.ndarray:
         """(n,) bool: the robots of rows 0 .. n - 1 touched the station in the last substep."""
+
+
+# Backends by name, as "module:class", imported only when asked for: the Warp one needs the
+# optional `gpu` extra (docs/WARP.md).
+BACKENDS = {
+    "mujoco": "marxbot_mj.runner.mujoco_backend:MujocoBatchBackend",
+    "warp": "marxbot_mj.runner.warp_backend:WarpBackend",
+}
+
+
+def backend_class(name: str) -> type:
+    """The backend class registered as `name` (`BACKENDS`)."""
+    import importlib
+
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r}: choose from {sorted(BACKENDS)}")
+    module, cls = BACKENDS[name].split(":")
+    try:
+        return getattr(importlib.import_module(module), cls)
+    except ImportError as error:
+        if name == "warp":
+            raise ImportError(
+                f"the warp backend needs mujoco-warp and warp-lang: pip install '.[gpu]' ({error})"
+            ) from error
+        raise

@@ -8,7 +8,7 @@ them, which the CPU path of `training.net.scan_net` uses without a copy.
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,17 +37,44 @@ class SplitData(torch.utils.data.Dataset):
     station: torch.Tensor | None = None  # (N, 4) the station's true pose in the robot frame
     robot_pose: np.ndarray | None = None  # (N, 3) x, y, yaw in the station frame (with station)
     goal_pose: np.ndarray | None = None  # (N, 3) likewise (with goal)
+    # (N,) int64: each row's steps since its run began (0: a run's first row), from the
+    # datasets' episode boundaries; what the scan history is gathered by (`history_rows`).
+    run_step: torch.Tensor | None = None
+    # Scans per sample `batches` hands the network: 1, the row's own; K > 1, the row's and its
+    # run's K - 1 before it (`history_rows`), for the scan-history network (net.history_net).
+    history: int = 1
 
     def __len__(self) -> int:
         return self.target.shape[0]
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, ...]:
-        item = (self.scan[index].t(), self.target[index])
+        if self.history > 1:
+            scan = self.scan.index_select(0, self.history_rows(torch.tensor([index]))[0])
+            scan = scan.transpose(1, 2)  # (K, 4, 180)
+        else:
+            scan = self.scan[index].t()
+        item = (scan, self.target[index])
         return item if self.goal is None else (item[0], self.goal[index], item[1])
+
+    def history_rows(self, rows: torch.Tensor, history: int | None = None) -> torch.Tensor:
+        """(B, K) the rows of the K scans sample `rows` (B,) sees: its own, then its run's
+        earlier ones, newest first; where the run has fewer than K so far, its first row
+        repeated (a run starts with no history). K: `history`, default the split's."""
+        k = self.history if history is None else history
+        if self.run_step is None:
+            raise DataError("this split holds no run boundaries (run_step): use load_splits")
+        rows = torch.as_tensor(rows, dtype=torch.int64, device=self.run_step.device)
+        lags = torch.arange(k, device=rows.device)
+        return rows[:, None] - torch.minimum(lags[None, :], self.run_step[rows][:, None])
+
+    def with_history(self, history: int) -> SplitData:
+        """The same split (no copy) handing the network `history` scans per sample."""
+        return replace(self, history=int(history))
 
     def to(self, device: torch.device | str) -> SplitData:
         goal = None if self.goal is None else self.goal.to(device)
         station = None if self.station is None else self.station.to(device)
+        run_step = None if self.run_step is None else self.run_step.to(device)
         return SplitData(
             self.scan.to(device),
             goal,
@@ -56,6 +83,8 @@ class SplitData(torch.utils.data.Dataset):
             station,
             self.robot_pose,
             self.goal_pose,
+            run_step,
+            self.history,
         )
 
     def batches(
@@ -66,6 +95,8 @@ class SplitData(torch.utils.data.Dataset):
     ) -> Iterator[tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]]:
         """(scan (B, 4, 180), goal (B, 4) | None, target (B, 2)); shuffled when given a generator.
         `target`: other targets for the same rows (the standardised ones) instead of ours.
+        With `history` K > 1 the scans are (B*K, 4, 180), sample b's K scans (`history_rows`)
+        rows b*K .. b*K+K-1, gathered per batch (the split holds each scan once).
 
         The last batch is the remainder (smaller), as with a DataLoader without drop_last.
         """
@@ -76,7 +107,14 @@ class SplitData(torch.utils.data.Dataset):
             order = torch.randperm(n, generator=generator, device=generator.device)
             order = order.to(targets.device)
         for start in range(0, n, batch_size):
-            if order is None:
+            if self.history > 1:
+                rows = torch.arange(start, min(start + batch_size, n), device=targets.device)
+                rows = rows if order is None else order[start : start + batch_size]
+                gathered = self.history_rows(rows).reshape(-1).to(self.scan.device)
+                scan = self.scan.index_select(0, gathered)
+                chosen = targets.index_select(0, rows)
+                goal = None if self.goal is None else self.goal.index_select(0, rows)
+            elif order is None:
                 rows = slice(start, start + batch_size)
                 scan, chosen = self.scan[rows], targets[rows]
                 goal = None if self.goal is None else self.goal[rows]
@@ -132,11 +170,13 @@ def load_splits(
     target: str = "expert_command_clamped",
     splits: Sequence[str] = SPLITS,
     station: bool = False,
+    history: int = 1,
 ) -> dict[str, SplitData]:
     """Each split in memory, the datasets' rows one after another (DAgger aggregates the rounds'
     datasets this way; each keeps its own split by run). `goal`: include the network's goal
     input (Task 2 networks); `station`: the station's true pose in the robot frame (what a
-    network that estimates it is trained against)."""
+    network that estimates it is trained against); `history`: the scans per sample the splits'
+    batches hand the network (`SplitData.history`; the scan-history network's K)."""
     if target not in TARGETS:
         raise DataError(f"unknown target {target!r}; choose one of {TARGETS}")
     if isinstance(datasets, Dataset | str | Path):
@@ -154,6 +194,7 @@ def load_splits(
     for split in splits:
         parts = [dataset.steps(split, keys) for dataset in opened]
         steps = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+        run_step = np.concatenate([_run_steps(dataset, split) for dataset in opened])
         if len(steps[target]) == 0:
             where = ", ".join(str(d.path) for d in opened)
             raise DataError(f"the {split} split of {where} is empty; generate more runs (--runs)")
@@ -167,8 +208,19 @@ def load_splits(
             else None,
             robot_pose=steps["robot_pose"] if station else None,
             goal_pose=steps["goal_pose"] if goal else None,
+            run_step=torch.from_numpy(run_step),
+            history=int(history),
         )
     return result
+
+
+def _run_steps(dataset: Dataset, split: str) -> np.ndarray:
+    """(rows of `split`,) int64: each row's steps since its run began, in `Dataset.steps`'
+    order (the split's runs one after another), from the episode boundaries."""
+    lengths = np.diff(np.concatenate([[0], dataset.episode_ends])).astype(np.int64)
+    chosen = lengths[dataset.runs["split"] == SPLITS.index(split)]
+    starts = np.repeat(np.cumsum(chosen) - chosen, chosen)
+    return np.arange(int(chosen.sum()), dtype=np.int64) - starts
 
 
 def channel_stats(split: SplitData) -> dict[str, list[float]]:

@@ -249,8 +249,9 @@ def _train(
     datasets = [open_dataset(d) for d in dirs]
     pose = config.model.estimates_pose
     splits = load_splits(
-        datasets, goal=config.model.goal_conditioned, target=config.target, station=pose
-    )
+        datasets, goal=config.model.goal_conditioned, target=config.target, station=pose,
+        history=getattr(config.model, "history", 1),  # scans per sample (training.net.history_net)
+    )  # fmt: skip
     identity = dataset_identity(datasets)
     ckpt_file = out / "checkpoint.safetensors"
     if device.type == "cpu":

@@ -136,6 +136,11 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         validate(self)
+        if (self.arch == HISTORY) != isinstance(self, HistoryNetConfig):
+            raise ValueError(
+                f"the {HISTORY} network's config is a HistoryNetConfig (training.net.config), "
+                f"and a HistoryNetConfig's arch is {HISTORY}"
+            )
         pose = self.goal_conditioned and self.goal_join == "pose"
         if pose != isinstance(self, PoseNetConfig):
             raise ValueError(
@@ -189,7 +194,7 @@ class ModelConfig:
     @classmethod
     def option_variants(cls) -> tuple[type, ...]:
         """The config classes whose fields the command line offers as one set of options."""
-        return (ModelConfig, PoseNetConfig)
+        return (ModelConfig, PoseNetConfig, HistoryNetConfig)
 
     @classmethod
     def from_options(cls, values: dict[str, Any]) -> ModelConfig:
@@ -201,7 +206,16 @@ class ModelConfig:
                 "estimate_turns averages the station's estimate, so it needs a network that "
                 "estimates it: add --goal-conditioned --goal-join pose, or drop --estimate-turns"
             )
-        kind = PoseNetConfig if pose else ModelConfig
+        history = values.get("arch") == HISTORY
+        if not history:
+            for name in HistoryNetConfig.history_fields():
+                default = HistoryNetConfig.__dataclass_fields__[name].default
+                if values.get(name, default) != default:
+                    raise ValueError(
+                        f"{name} is an option of the scan-history network: add --arch "
+                        f"{HISTORY}, or drop --{name.replace('_', '-')}"
+                    )
+        kind = HistoryNetConfig if history else PoseNetConfig if pose else ModelConfig
         return kind(**{k: v for k, v in values.items() if k in kind.__dataclass_fields__})
 
 
@@ -240,6 +254,46 @@ class PoseNetConfig(ModelConfig):
         return True
 
 
+HISTORY = "history"  # ours: the scan-history network (training.net.history_net)
+HISTORY_TRUNKS = ARCHS  # the conv stacks it runs on each scan of the history
+
+
+@dataclass(frozen=True)
+class HistoryNetConfig(ModelConfig):
+    """Ours (`training.net.history_net.HistoryNet`): a policy with memory. One of the paper's
+    conv stacks (`trunk`) runs on each of the last `history` scans with shared weights; fc1
+    sees all their features (and the goal, goal-conditioned), then fc2, fc3 as the paper's."""
+
+    arch: str = field(
+        default=HISTORY, metadata=dict(ModelConfig.__dataclass_fields__["arch"].metadata)
+    )
+    history: int = field(
+        default=4,
+        metadata={"help": f"for --arch {HISTORY}: the scans the network sees, the current one "
+                  "first, then the run's earlier ones (a run's first steps repeat its first "
+                  "scan)", "low": 1, "high": 64, "what": "a number of scans"},
+    )  # fmt: skip
+    trunk: str = field(
+        default="baseline",
+        metadata={"help": f"for --arch {HISTORY}: the paper's conv stack run on each scan "
+                  "(shared weights)", "choices": HISTORY_TRUNKS},
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        if self.goal_conditioned and self.goal_join != "fc1":
+            raise ValueError(f"the {HISTORY} network's goal joins at fc1: --goal-join fc1")
+        super().__post_init__()
+
+    @classmethod
+    def history_fields(cls) -> tuple[str, ...]:
+        """The fields only this config has (refused with another --arch)."""
+        return ("history", "trunk")
+
+    @property
+    def name(self) -> str:
+        return f"{self.trunk}+history{self.history}" + super().name[len(self.arch) :]
+
+
 for _name, _help in zip(
     ARCHS,
     (
@@ -249,6 +303,15 @@ for _name, _help in zip(
     strict=True,
 ):
     register_architecture(Architecture(_name, _help, "training.net.pose_net:network"))
+register_architecture(
+    Architecture(
+        HISTORY,
+        "ours: a policy with memory, the paper's conv stack (--trunk) on each of the last "
+        "--history scans, fc1 on all their features",
+        "training.net.history_net:HistoryNet",
+        HistoryNetConfig,
+    )
+)
 
 
 def check_network_fits_task(goal_conditioned: bool, task: str | None, where: str) -> None:

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from marxbot_mj.expert.law import clamp_keeping_curvature
-from marxbot_mj.world.constants import MAX_WHEEL_SPEED
+from marxbot_mj.world.constants import MAX_WHEEL_SPEED, SCAN_RAYS
 from training.fit.data import scan_features
 from training.net.checkpoint import load_checkpoint, load_model
 
@@ -36,6 +36,14 @@ class NetworkPolicy:
 
     Each row's speeds are the same bits whatever the other rows are (the network runs on
     fixed-size chunks, `ROWS_PER_PASS`), so a run drives the same in a batch of any size.
+
+    A network with memory (the scan-history network, `training.net.history_net`: its config's
+    `history` K > 1) sees each slot's last K scans, newest first. They are kept per slot and
+    start afresh with a slot's new run, which `obs.run` and `obs.step` (the control step of
+    each slot's run) tell: a run's first step repeats its first scan K times, as in training
+    (`SplitData.history_rows`). A slot called again at the same step has its newest scan
+    replaced, not shifted in; a slot that skipped steps (a caller that did not call the policy
+    at every step of the run) starts afresh too, counted in `history_restarts`.
     """
 
     def __init__(
@@ -54,6 +62,10 @@ class NetworkPolicy:
         target = self.info.get("train", {}).get("target")
         self.keeps_curvature = target == "expert_command"
         self.rows_per_pass = ROWS_PER_PASS
+        self.history = int(getattr(model.config, "history", 1))
+        self.history_restarts = 0
+        self._scans: np.ndarray | None = None  # (N, K, 180, 4) each slot's last K scans
+        self._run = self._step = np.zeros(0, np.int64)  # (N,) what each slot's scans are of
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> NetworkPolicy:
@@ -61,8 +73,49 @@ class NetworkPolicy:
         return cls(load_model(checkpoint, device=device), device, checkpoint.info)
 
     def reset(self, n_runs: int) -> None:
-        """Start of a batch of runs: the network is feed-forward, so nothing to clear."""
+        """Start of a batch of runs: a feed-forward network has nothing to clear; a network
+        with memory forgets every slot's scans."""
         self.n_runs = n_runs
+        if self.history > 1:
+            self._allocate(n_runs)
+
+    def reset_slots(self, slots: np.ndarray) -> None:
+        """New runs start in `slots`: their scan history starts afresh at their next call."""
+        if self.history > 1 and self._scans is not None:
+            self._run[np.asarray(slots, dtype=np.int64)] = -1
+
+    def _allocate(self, n: int) -> None:
+        self._scans = np.zeros((n, self.history, SCAN_RAYS, 4), np.float32)
+        self._run = np.full(n, -1, np.int64)
+        self._step = np.full(n, -1, np.int64)
+
+    def _remember(self, obs: Any, rows: np.ndarray, scan: np.ndarray) -> np.ndarray:
+        """Shift the (R, 180, 4) scans of slots `rows` into their histories; return their
+        (R, K, 180, 4) histories, newest first."""
+        run, step = getattr(obs, "run", None), getattr(obs, "step", None)
+        if run is None or step is None:
+            raise ValueError(
+                f"the {self.model.config.name} network remembers each run's last "
+                f"{self.history} scans, so its observations must say each slot's run and "
+                "control step (obs.run, obs.step: runner.rollout.BatchObservation)"
+            )
+        n = len(obs.scan_distance)
+        if self._scans is None or len(self._scans) != n:
+            self._allocate(n)
+        run = np.asarray(run, np.int64)[rows]
+        step = np.asarray(step, np.int64)[rows]
+        same_run = (self._run[rows] == run) & (step > 0)
+        again = same_run & (self._step[rows] == step)  # called twice at one step
+        shift = same_run & (self._step[rows] + 1 == step)
+        fresh = ~(again | shift)
+        self.history_restarts += int((fresh & (step > 0)).sum())
+        history = self._scans[rows]  # a copy (fancy indexing)
+        history[shift, 1:] = history[shift, :-1].copy()
+        history[:, 0] = scan
+        history[fresh] = scan[fresh, None]
+        self._scans[rows] = history
+        self._run[rows], self._step[rows] = run, step
+        return history
 
     @torch.inference_mode()
     def __call__(self, obs: Any) -> np.ndarray:
@@ -75,7 +128,14 @@ class NetworkPolicy:
         # Pad to whole chunks with copies of the last row (valid inputs, outputs dropped).
         chunk = self.rows_per_pass
         padded = np.concatenate([rows, np.full(-len(rows) % chunk, rows[-1])])
-        scan = scan_features(obs.scan_distance[padded], obs.scan_colour[padded])
+        k = self.history
+        if k > 1:  # each row's K scans, newest first, rows b*K .. b*K+K-1 (net.history_net)
+            now = scan_features(obs.scan_distance[rows], obs.scan_colour[rows])
+            history = self._remember(obs, rows, now)
+            local = np.minimum(np.arange(len(padded)), len(rows) - 1)  # padded as `padded` is
+            scan = np.ascontiguousarray(history[local]).reshape(-1, SCAN_RAYS, 4)
+        else:
+            scan = scan_features(obs.scan_distance[padded], obs.scan_colour[padded])
         scan = torch.from_numpy(scan).to(self.device).transpose(1, 2)
         goal = None
         if self.is_goal_conditioned:
@@ -84,7 +144,8 @@ class NetworkPolicy:
         out = []
         for start in range(0, len(rows), chunk):
             part = slice(start, start + chunk)
-            out.append(self.model(scan[part], None if goal is None else goal[part]))
+            scans = slice(start * k, (start + chunk) * k)
+            out.append(self.model(scan[scans], None if goal is None else goal[part]))
         wheels = torch.cat(out)[: len(rows)]
         if self.keeps_curvature:
             speeds[rows] = clamp_keeping_curvature(wheels.double().cpu().numpy(), MAX_WHEEL_SPEED)

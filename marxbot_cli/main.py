@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("learning", "train a network to imitate the expert on a dataset"),
     "evaluate": ("learning", "drive a learned controller in closed loop beside the expert"),
     "dagger": ("learning", "DAgger rounds: the learner drives, the expert labels, all aggregated"),
+    "export-policy": ("policy_export", "a trained controller as one ONNX file (onnxruntime)"),
     "release": ("learning", "a trained controller as a small folder with its model card"),
     "experiment": ("learning", "run a preset end to end: datasets, training, evaluation, report"),
     "robustness": ("robustness", "a controller and the expert under each perturbation (a matrix)"),

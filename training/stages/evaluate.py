@@ -97,14 +97,20 @@ def _evaluate(
 ) -> dict[str, Any]:
     from training.stages.policy import NetworkPolicy
 
-    policy = NetworkPolicy.from_checkpoint(checkpoint)
+    if str(checkpoint).endswith(".onnx"):  # an exported controller (docs/ONNX.md)
+        from training.stages.onnx_policy import OnnxPolicy
+
+        policy = OnnxPolicy(checkpoint)
+        digest = policy.digest  # the .onnx file's SHA-256, 12 hex
+    else:
+        policy = NetworkPolicy.from_checkpoint(checkpoint)
+        digest = network_digest(checkpoint)
     trained_on = policy.info["dataset"]
     station = config.station or trained_on["station"]
     task = trained_on["task"]
     check_network_fits_task(
         policy.is_goal_conditioned, task, f"the task {checkpoint} was trained on"
     )
-    digest = network_digest(checkpoint)
     name = f"{name or ModelConfig.from_dict(policy.info['model']).name} ({digest})"
     # The episode the training data played (its scanner settings above all), at `station`.
     trained_episode = trained_on.get("episode", {})

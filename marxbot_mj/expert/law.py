@@ -201,9 +201,10 @@ def segment_blocked(start: np.ndarray, end: np.ndarray, margin: float) -> np.nda
     parallel = d == 0  # the segment never crosses this slab's edges: in it throughout or never
     t_near = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t0, t1))
     t_far = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t0, t1))
-    entry = np.maximum(t_near.max(axis=2), 0.0)
-    leave = np.minimum(t_far.min(axis=2), 1.0)
-    return (entry <= leave).any(axis=1)
+    # The two axes' latest entry and earliest exit, and any box crossed: (N, 3) then (N,).
+    entry = np.maximum(np.maximum(t_near[..., 0], t_near[..., 1]), 0.0)
+    leave = np.minimum(np.minimum(t_far[..., 0], t_far[..., 1]), 1.0)
+    return np.logical_or.reduce(entry <= leave, axis=1)
 
 
 class Expert:
@@ -245,6 +246,12 @@ class Expert:
         self._side[slots] = 0.0
         self._exiting[slots] = False
 
+    def keep_rows(self, rows: np.ndarray) -> None:
+        """Keep the runs in `rows` only, in that order (the planner's roll-outs drop the runs
+        that have ended; each run's command depends on its own row alone)."""
+        self._reverse = self._require_reset()[rows]
+        self._side, self._exiting = self._side[rows], self._exiting[rows]
+
     @property
     def reverse(self) -> np.ndarray:
         """(N,) bool copy of the gear flags used by the last call (True = reverse)."""
@@ -280,6 +287,16 @@ class Expert:
         assert self._reverse is not None
         if self._reverse.shape[0] != n:
             raise ValueError(f"Expert was reset for {self._reverse.shape[0]} runs, got {n} poses")
+        target, gear = self._targets(robot, goal, active)
+        v, omega = unicycle_command(robot, target, self.config, gear)
+        return wheel_speeds(v, omega, self.config)
+
+    def _targets(
+        self, robot: np.ndarray, goal: np.ndarray, active: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(target, gear): the pose each run's law steers to this step (its goal, or a detour
+        waypoint) and its gear, by the rules above; updates the flags of the `active` runs."""
+        n = robot.shape[0]
         prev = self._reverse
         if self.config.reverse_gear:
             enter = in_strip(robot, self.config)
@@ -298,8 +315,7 @@ class Expert:
         self._reverse = gear
         if self.config.detour:
             goal = self._detour_targets(robot, np.broadcast_to(goal, robot.shape), active, gear)
-        v, omega = unicycle_command(robot, goal, self.config, gear)
-        return wheel_speeds(v, omega, self.config)
+        return goal, gear
 
     def _detour_targets(
         self, robot: np.ndarray, goal: np.ndarray, active, reverse: np.ndarray
@@ -332,15 +348,18 @@ class Expert:
         if active is not None:
             side = np.where(np.asarray(active, bool), side, self._side)
         self._side = side
-        sign = np.where(side == 0, 1.0, side)
-        front = np.column_stack(
-            [np.full(len(xy), cfg.detour_front[0]), sign * cfg.detour_front[1], np.zeros(len(xy))]
-        )
-        back = np.column_stack(
-            [np.full(len(xy), cfg.detour_back[0]), sign * cfg.detour_back[1], np.zeros(len(xy))]
-        )
-        front_blocked = segment_blocked(xy, front[:, :2], cfg.detour_margin)
-        waypoint = np.where(front_blocked[:, None], back, front)
-        target = np.where(blocked[:, None], waypoint, goal)
-        exit_pose = np.array([cfg.detour_exit[0], 0.0, 0.0])
-        return np.where(exiting[:, None], exit_pose, target)
+        target = np.array(goal, dtype=float)
+        rows = np.flatnonzero(blocked)  # the waypoints of the runs that need one
+        if len(rows):
+            sign = np.where(side[rows] == 0, 1.0, side[rows])
+            k = len(rows)
+            front = np.column_stack(
+                [np.full(k, cfg.detour_front[0]), sign * cfg.detour_front[1], np.zeros(k)]
+            )
+            back = np.column_stack(
+                [np.full(k, cfg.detour_back[0]), sign * cfg.detour_back[1], np.zeros(k)]
+            )
+            front_blocked = segment_blocked(xy[rows], front[:, :2], cfg.detour_margin)
+            target[rows] = np.where(front_blocked[:, None], back, front)
+        target[exiting] = (cfg.detour_exit[0], 0.0, 0.0)
+        return target

@@ -16,18 +16,38 @@ the physics' small departures from the unicycle; with `replan_every` it also pla
 so many steps (every step: its command depends on the present pose alone). Waypoints: a ring
 round the station centre, at each bearing four headings (tangent either way, radially in and
 out). Figures and tuning: docs/EXPERT.md, Part 3.
+
+The roll-outs step all the candidates of all the runs that plan at a control step together
+(numpy over runs and candidates, `_step`, bit for bit the law's and the unicycle's arithmetic),
+the cheapest lower bound first, and drop a candidate once its bound shows it cannot win
+(`_search`): the plans are exactly those of rolling every candidate out to its end.
 """
 
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from marxbot_mj.expert.config import ExpertConfig
-from marxbot_mj.expert.law import Expert, unicycle_command, wheel_speeds
-from marxbot_mj.expert.unicycle import arc_step
+from marxbot_mj.expert.law import Expert
+from marxbot_mj.expert.legs import (
+    _FIRST,
+    _FLIP,
+    _SIGN,
+    _STOP,
+    _THEN,
+    _TX,
+    _TY,
+    _TYAW,
+    _check,
+    _guarded,
+    _leg_table,
+    _step,
+    _touches,
+)
 from marxbot_mj.fields import validate
 from marxbot_mj.world import constants as C
 from marxbot_mj.world.stations import station_distance
@@ -99,21 +119,24 @@ def rollout(
     target (K, 3) in its gear (K,) bool, on the unicycle; -1 where it comes too close to the
     station or takes more than max_steps."""
     pose = np.array(start, dtype=float)
+    if not np.isfinite(pose).all():
+        raise ValueError("robot_pose and goal_pose must be finite")
     need = clearance_needed(station_distance(pose[:, :2]), config.margin)
+    legs = _leg_table(target, reverse, stop, need)
+    guard = _guarded(legs)
     steps = np.full(len(pose), -1)
     live = np.arange(len(pose))
-    target, reverse = np.asarray(target, float), np.asarray(reverse, bool)
-    for t in range(config.max_steps + 1):
-        r = np.hypot(*(pose[:, :2] - target[live, :2]).T)
-        hit = station_distance(pose[:, :2]) < need[live]
-        done = (r < stop[live]) & ~hit
-        steps[live[done]] = t
-        keep = ~(done | hit)
-        live, pose = live[keep], pose[keep]
-        if len(live) == 0 or t == config.max_steps:
-            break
-        v, omega = unicycle_command(pose, target[live], law, reverse[live])
-        pose = arc_step(pose, wheel_speeds(v, omega, law)[1], law.axle, C.CONTROL_TIMESTEP)
+    pose = np.ascontiguousarray(pose.T)  # rows x, y, yaw
+    with np.errstate(over="ignore"):  # the law's |kappa|^lam may overflow: v -> 0, finite
+        for t in range(config.max_steps + 1):
+            hit, done, _ = _check(legs, pose)
+            steps[live[done]] = t
+            keep = np.flatnonzero(~(done | hit))
+            if len(keep) < len(live):
+                live, legs, pose = live[keep], legs[:, keep], pose[:, keep]
+            if len(live) == 0 or t == config.max_steps:
+                break
+            pose = _step(legs, pose, law, guard)
     return steps
 
 
@@ -122,22 +145,35 @@ def rollout_base(
 ) -> np.ndarray:
     """(K,) control steps for the base law (its own gear and detour rules, from fresh flags) to
     bring each start within `arrive` of its goal, as `rollout`."""
-    expert = Expert(law)
+    expert = Expert(law)  # its gear and detour rules; the law and the step as `_step`'s
     expert.reset(len(start))
     pose = np.array(start, dtype=float)
+    goal = np.array(np.broadcast_to(goal, pose.shape), dtype=float)
+    if not (np.isfinite(pose).all() and np.isfinite(goal).all()):
+        raise ValueError("robot_pose and goal_pose must be finite")
     need = clearance_needed(station_distance(pose[:, :2]), config.margin)
     steps = np.full(len(pose), -1)
-    live = np.ones(len(pose), bool)
-    for t in range(config.max_steps + 1):
-        r = np.hypot(*(pose[:, :2] - goal[:, :2]).T)
-        live &= station_distance(pose[:, :2]) >= need
-        done = live & (r < config.arrive)
-        steps[done] = t
-        live &= ~done
-        if not live.any() or t == config.max_steps:
-            break
-        _, wheels = expert(pose, goal, live)
-        pose = np.where(live[:, None], arc_step(pose, wheels, law.axle, C.CONTROL_TIMESTEP), pose)
+    live = np.arange(len(pose))  # the runs still going, whose rows pose and the expert hold
+    legs = np.empty((_SIGN + 1, len(pose)))
+    with np.errstate(over="ignore"):  # the law's |kappa|^lam may overflow: v -> 0, finite
+        for t in range(config.max_steps + 1):
+            r = np.hypot(*(pose[:, :2] - goal[:, :2]).T)
+            clear = ~_touches(pose[:, 0], pose[:, 1], need)
+            done = clear & (r < config.arrive)
+            steps[live[done]] = t
+            keep = np.flatnonzero(clear & ~done)
+            if len(keep) < len(live):
+                live, pose, goal, need = live[keep], pose[keep], goal[keep], need[keep]
+                legs = legs[:, : len(keep)]
+                expert.keep_rows(keep)
+            if len(live) == 0 or t == config.max_steps:
+                break
+            target, gear = expert._targets(pose, goal)  # as Expert.__call__, every run active
+            legs[_TX], legs[_TY] = target[:, 0], target[:, 1]
+            legs[_FLIP] = np.where(gear, np.pi, 0.0)
+            legs[_TYAW] = target[:, 2] + legs[_FLIP]
+            legs[_SIGN] = np.where(gear, -1.0, 1.0)
+            pose = _step(legs, pose.T, law, None).T
     return steps
 
 
@@ -165,14 +201,15 @@ def plan(
     law: ExpertConfig,
     config: PlannerConfig,
     base: ExpertConfig | None = None,
-    onward: np.ndarray | None = None,
+    onward: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The first leg of the cheapest clear plan from each robot pose (K, 3) to its goal (K, 3).
 
     `law` gives Park-Kuipers' gains; `base` (or None) adds the base law as a direct candidate,
     taken wherever it is clear if config.prefer_base (then nothing else is rolled out there).
     `onward` (K, M): `onward_costs(goal, ...)`, where the caller keeps them (they depend on the
-    goal alone); None: computed here.
+    goal alone), or a function giving those of the rows a (K,) bool mask selects (called only
+    where legs are planned); None: computed here.
 
     Returns kind (K,) int (GOAL, BASE or WAYPOINT), target (K, 3), reverse (K,) bool and the
     plan's cost in steps (K,) float, inf where nothing is clear (then: the base law if given,
@@ -186,7 +223,7 @@ def plan(
         base_cost = _steps(rollout_base(robot, goal, base, config))
     rest = ~np.isfinite(base_cost) if config.prefer_base else np.ones(k, bool)
     if rest.any():
-        cached = None if onward is None else onward[rest]
+        cached = onward(rest) if callable(onward) else None if onward is None else onward[rest]
         kind[rest], target[rest], reverse[rest], cost[rest] = _plan_legs(
             robot[rest], goal[rest], law, config, cached
         )
@@ -215,27 +252,139 @@ def _plan_legs(
     config: PlannerConfig,
     onward: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """`plan` over Park-Kuipers legs only: the goal directly or via waypoints."""
+    """`plan` over Park-Kuipers legs only: the goal directly or via waypoints.
+
+    The candidates of a run, by rank: the goal in forward then reverse gear, then waypoint j in
+    forward then reverse gear (j = 0 .. M - 1); the plan is the cheapest, the first by rank where
+    costs tie. See `_search` for how it is found without rolling every candidate out."""
     k, w = len(robot), waypoints(config)
     m = len(w)
-    direct = _legs(robot, goal, config.arrive, law, config)  # (K, 2): forward, reverse
-    rows, cols = np.repeat(np.arange(k), m), np.tile(np.arange(m), k)
-    first = _legs(robot[rows], w[cols], config.handover, law, config).reshape(k, m, 2)
-    # A waypoint already within reach is where the robot is: go on to the next one instead.
-    reached = np.hypot(*(robot[rows, :2] - w[cols, :2]).T).reshape(k, m) < 1.5 * config.handover
-    first[reached] = np.inf
     if onward is None:
         onward = onward_costs(goal, law, config)
-    via = (first + _skipped(law, config) + onward[:, :, None]).reshape(k, 2 * m)
-    best_via, best_direct = via.argmin(axis=1), direct.argmin(axis=1)
-    via_cost = via[np.arange(k), best_via]
-    direct_cost = direct[np.arange(k), best_direct]
-    use_via = via_cost < direct_cost
-    kind = np.where(use_via, WAYPOINT, GOAL)
-    target = np.where(use_via[:, None], w[best_via // 2], goal)
-    reverse = np.where(use_via, best_via % 2 == 1, best_direct == 1)
-    cost = np.minimum(via_cost, direct_cost)
-    return kind, target, reverse & np.isfinite(cost), cost
+    per = 2 + 2 * m  # candidates per run
+    rows, cols = np.repeat(np.arange(k), m), np.tile(np.arange(m), k)
+    # A waypoint already within reach is where the robot is: go on to the next one instead.
+    reached = np.hypot(*(robot[rows, :2] - w[cols, :2]).T).reshape(k, m) < 1.5 * config.handover
+    # A candidate costs (steps + first) + then: steps, or `steps + _skipped + onward` (summed in
+    # that order) for a waypoint; inf where it is not clear.
+    first = np.zeros((k, per))
+    first[:, 2:] = _skipped(law, config)
+    then = np.zeros((k, per))
+    then[:, 2:] = np.repeat(np.where(reached, np.inf, onward), 2, axis=1)
+    if config.forward_only:
+        then[:, 1::2] = np.inf
+    target = np.empty((k, per, 3))
+    target[:, :2] = goal[:, None]
+    target[:, 2:] = np.repeat(w, 2, axis=0)
+    stop = np.full(per, config.handover)
+    stop[:2] = config.arrive
+    need = clearance_needed(station_distance(robot[:, :2]), config.margin)
+    legs = _leg_table(
+        target.reshape(-1, 3),
+        np.tile(np.arange(per) % 2 == 1, k),
+        np.tile(stop, k),
+        np.repeat(need, per),
+        first.ravel(),
+        then.ravel(),
+    )
+    best, best_rank = _search(legs, robot, per, law, config)
+    found = np.isfinite(best)
+    via = found & (best_rank >= 2)
+    kind = np.where(via, WAYPOINT, GOAL)
+    target = np.where(via[:, None], w[np.where(via, (best_rank - 2) // 2, 0)], goal)
+    reverse = found & np.where(via, (best_rank - 2) % 2 == 1, best_rank == 1)
+    return kind, target, reverse, best
+
+
+# Candidates whose bound is within this many steps of their run's lowest are stepped together:
+# fewer passes, each of a few more legs (a pass costs as much as stepping some hundreds of legs).
+_SLACK = 3.0
+
+
+def _search(
+    legs: np.ndarray, robot: np.ndarray, per: int, law: ExpertConfig, config: PlannerConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each run's cheapest candidate: (cost (K,), rank (K,)), the lowest rank among equal costs;
+    cost inf where none is clear. Candidate c is leg c of `legs`, of run c // per and rank
+    c % per, from its run's robot pose (K, 3).
+
+    All runs' candidates are rolled out together, those with the lowest lower bound on their
+    cost first (the steps so far, plus the steps that the straight distance left needs at full
+    speed; then `_FIRST` and `_THEN` added), and a candidate is dropped as soon as its bound
+    shows that it cannot cost less than its run's best so far (or as little, ranked before it):
+    the costs of the candidates that win are those of rolling every candidate out."""
+    k = len(robot)
+    # A unicycle step moves at most max_wheel_speed * dt, so a leg still r from its target ends
+    # after more than (r - stop) / that further steps (the margin: rounding).
+    per_step = (1.0 - 1e-9) / (law.max_wheel_speed * C.CONTROL_TIMESTEP)
+    # (cost, rank) as complex numbers, which numpy orders lexicographically: a run's best so far
+    # (rank -1: none yet, so no candidate ties an inf best), and each candidate's bound.
+    best = np.full(k, complex(np.inf, -1.0))
+    ids = np.flatnonzero(legs[_THEN] < np.inf)  # inf: can never be clear
+    if len(ids) == 0:
+        return best.real, best.imag.astype(int)
+    run, legs = ids // per, legs[:, ids]
+    ranks = 1j * (ids % per)
+    state = np.empty((5, len(ids)))  # rows x, y, yaw, steps so far + 1, bound on the cost
+    state[:3] = robot[run].T
+    state[3] = 1.0
+    guard = _guarded(legs)
+    state[4], done = _bound(legs, state, per_step, config)
+    starts, counts = _segments(run)
+    with np.errstate(over="ignore"):  # the law's |kappa|^lam may overflow: v -> 0, finite
+        while True:
+            key = state[4] + ranks
+            if np.count_nonzero(done):  # the run's best, if cheaper (or as cheap and first)
+                np.minimum.at(best, run[done], key[done])
+            # Those that may still cost less, or as little and rank first (not the done ones).
+            alive = key < best[run]
+            n_alive = np.count_nonzero(alive)
+            if n_alive == 0:
+                break
+            partial = n_alive < len(alive)
+            if n_alive < 0.8 * len(alive):  # drop the others (now and then: it costs a pass)
+                keep = np.flatnonzero(alive)
+                run, ranks, legs, state = run[keep], ranks[keep], legs[:, keep], state[:, keep]
+                starts, counts = _segments(run)
+                partial = False
+            # Step those whose bound is within _SLACK of their run's lowest.
+            bound = np.where(alive, state[4], np.inf) if partial else state[4]
+            go = bound <= np.repeat(np.minimum.reduceat(bound, starts), counts) + _SLACK
+            if partial:
+                go &= alive
+            if np.count_nonzero(go) == len(go):
+                state[:3] = _step(legs, state, law, guard)
+                state[3] += 1.0
+                state[4], done = _bound(legs, state, per_step, config)
+            else:
+                a = np.flatnonzero(go)
+                la, sa = legs[:, a], state[:, a]
+                sa[:3] = _step(la, sa, law, guard)
+                sa[3] += 1.0
+                sa[4], done_a = _bound(la, sa, per_step, config)
+                state[:, a] = sa
+                done = np.zeros(len(go), bool)
+                done[a] = done_a
+    return best.real, best.imag.astype(int)
+
+
+def _segments(run: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, counts) of the runs of equal values in the sorted `run`."""
+    starts = np.flatnonzero(np.concatenate([[True], run[1:] != run[:-1]]))
+    return starts, np.diff(np.append(starts, len(run)))
+
+
+def _bound(
+    legs: np.ndarray, state: np.ndarray, per_step: float, config: PlannerConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """(bound, done) of legs in `state` (rows x, y, yaw, steps so far + 1): done, the cost;
+    else a lower bound of it, inf where the leg touches the station or cannot end within
+    max_steps. `per_step`: (a little less than) the steps per metre at full speed."""
+    hit, done, r = _check(legs, state)
+    # done: r < stop, so the floor is -1 and steps those so far; else at least one more
+    steps = np.floor(np.maximum((r - legs[_STOP]) * per_step, -0.5)) + state[3]
+    bound = (steps + legs[_FIRST]) + legs[_THEN]
+    return np.where(hit | (steps > config.max_steps), np.inf, bound), done
 
 
 def _legs(

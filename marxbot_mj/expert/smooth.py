@@ -19,6 +19,7 @@ Everything else about the law, its tuning and its figures: docs/EXPERT.md.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -159,6 +160,9 @@ class SmoothExpert(Expert):
         self._planned[slots] = False
         self._leg[slots] = BASE
 
+    def keep_rows(self, rows: np.ndarray) -> None:
+        raise NotImplementedError("SmoothExpert keeps more per-run state than the base law's")
+
     @property
     def mode(self) -> np.ndarray:
         """(N,) int8 copy of the modes used by the last call (FAR, NEAR, BACKOFF, SEARCH)."""
@@ -237,20 +241,27 @@ class SmoothExpert(Expert):
             return
         base = cfg.base() if cfg.planner.prefer_base else None
         law = cfg.park_kuipers()
-        onward = None
-        if every:  # planning every few steps: keep what depends on the goal alone
-            onward = self._onward_for(goal, rows, law)
+        # What depends on the goal alone is kept, and computed only for the rows that need it.
+        onward = functools.partial(self._onward_for, goal, rows, law)
         leg, target, reverse, _ = plan(robot[rows], goal[rows], law, cfg.planner, base, onward)
         self._leg[rows], self._target[rows], self._leg_reverse[rows] = leg, target, reverse
         self._planned[rows], self._age[rows] = True, 1
         self._floor[rows] = clearance_needed(clearance[rows], cfg.planner.margin)
         Expert.reset_slots(self, rows[leg == BASE])  # the base law starts afresh, as rolled out
 
-    def _onward_for(self, goal: np.ndarray, rows: np.ndarray, law: ExpertConfig) -> np.ndarray:
-        """The planner's onward costs to the goals of `rows`, computed once per goal."""
-        new = rows[~np.all(self._onward_goal[rows] == goal[rows], axis=1)]
+    def _onward_for(
+        self, goal: np.ndarray, rows: np.ndarray, law: ExpertConfig, which: np.ndarray
+    ) -> np.ndarray:
+        """The planner's onward costs to the goals of `rows[which]`, computed once per goal, bit
+        for bit (a goal's costs do not depend on the other goals computed with it)."""
+        rows = rows[which]
+        kept = self._onward_goal[rows].view(np.int64) == goal[rows].view(np.int64)
+        new = rows[~np.all(kept, axis=1)]
         if len(new):
-            self._onward[new] = onward_costs(goal[new], law, self.config.planner)
+            bits = np.ascontiguousarray(goal[new]).view(np.dtype((np.void, 24)))[:, 0]
+            _, first, inverse = np.unique(bits, return_index=True, return_inverse=True)
+            costs = onward_costs(goal[new[first]], law, self.config.planner)
+            self._onward[new] = costs[inverse.ravel()]
             self._onward_goal[new] = goal[new]
         return self._onward[rows]
 

@@ -177,7 +177,10 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             target=config.target,
         )
     if output.json:
+        from marxbot_mj.data.provenance import provenance
+
         output.json.parent.mkdir(parents=True, exist_ok=True)
+        result = {**result, "provenance": provenance()}  # command, commit, CPU, date
         output.json.write_text(json.dumps(result, indent=2) + "\n")
         print(f"wrote {output.json}")
     return 0

@@ -241,3 +241,30 @@ def test_closed_loop_runs_end_bit_identically_alone_among_others_or_in_reused_sl
     reused = _final_poses(checkpoint, 6, 2, tmp_path / "reused")  # runs 2-5 in used slots
     assert np.array_equal(every[:2], first)
     assert np.array_equal(reused, every)
+
+
+def test_a_dagger_mixture_shows_a_learner_with_memory_every_step():
+    from types import SimpleNamespace
+
+    from marxbot_mj.runner.mixture import MixturePolicy
+
+    class Counting:
+        def __init__(self, history: int):
+            self.history, self.calls = history, 0
+
+        def reset(self, n: int) -> None:
+            pass
+
+        def __call__(self, obs) -> np.ndarray:
+            self.calls += 1
+            return np.zeros((len(obs.active), 2))
+
+    obs = SimpleNamespace(active=np.ones(3, bool), run=np.arange(3),
+                          expert_command=np.full((3, 2), 0.1, np.float32))  # fmt: skip
+    for history, expected in ((4, 5), (1, 0)):  # memoryless: not asked when the expert drives
+        learner = Counting(history)
+        mixture = MixturePolicy(learner, beta=1.0, seed=0)
+        mixture.reset(3)
+        for _ in range(5):
+            assert np.allclose(mixture(obs), 0.1)  # the expert drives every step (beta 1)
+        assert learner.calls == expected

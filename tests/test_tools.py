@@ -14,7 +14,15 @@ TOOLS = Path(__file__).resolve().parent.parent / "tools"
 
 @pytest.mark.parametrize(
     "script",
-    ["expert_eval.py", "fingerprint.py", "unicycle_study.py", "verify_cost.py", "card_report.py"],
+    [
+        "expert_eval.py",
+        "fingerprint.py",
+        "unicycle_study.py",
+        "verify_cost.py",
+        "card_report.py",
+        "expert_rates.py",
+        "published.py",
+    ],
 )
 def test_a_tool_answers_help(script):
     done = subprocess.run(

@@ -47,7 +47,9 @@ class MixturePolicy:
             use_expert[slot] = self._coins[slot].uniform() < self.beta
         self.expert_steps += int(use_expert[rows].sum())
         self.learner_steps += int((~use_expert[rows]).sum())
-        if use_expert[rows].all():
+        # A learner with memory (a scan history) sees every step, driving or not, so that its
+        # history is that of the run it would drive.
+        if use_expert[rows].all() and getattr(self.learner, "history", 1) <= 1:
             return obs.expert_command.astype(np.float64)
         learned = np.asarray(self.learner(obs), np.float64)
         return np.where(use_expert[:, None], obs.expert_command, learned)

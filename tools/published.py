@@ -93,6 +93,9 @@ def benchmarks_table(root: Path = ROOT) -> str:
 
 
 def main() -> int:
+    import argparse
+
+    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()
     print(results_table(), "", timings_table(), "", benchmarks_table(), sep="\n")
     return 0
 

@@ -23,7 +23,8 @@ PAPER = {
 
 
 def _pct(x: float) -> str:
-    return f"{100 * x:.1f} %"
+    """One decimal, two where one would round a miss away (99.95 % is not 100.0 %)."""
+    return f"{100 * x:.2f} %" if x < 1 and round(100 * x, 1) == 100 else f"{100 * x:.1f} %"
 
 
 def results_table(root: Path = ROOT) -> str:

@@ -201,8 +201,12 @@ def perturb_scans(
     return distance, colour
 
 
-def scan_poses(poses: np.ndarray, rows: np.ndarray, noises: list[RunNoise | None]) -> np.ndarray:
+def scan_poses(
+    poses: np.ndarray, rows: np.ndarray, config: EpisodeConfig, noises: list[RunNoise | None]
+) -> np.ndarray:
     """The poses the scans are cast from: the robot's, yawed by each run's scanner mount."""
+    if not config.mount_yaw:
+        return poses  # the usual case: no loop over the slots on every step
     offsets = [noises[i].mount_yaw if noises[i] is not None else 0.0 for i in rows]
     if not any(offsets):
         return poses

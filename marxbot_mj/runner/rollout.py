@@ -122,7 +122,7 @@ class Rollout:
         rows = np.flatnonzero(active)
         poses = self.backend.poses(self.n)
         colour_range = self.config.colour_range
-        scanned_from = E.scan_poses(poses, rows, self.noises)
+        scanned_from = E.scan_poses(poses, rows, self.config, self.noises)
         if len(rows) == self.n:
             distance, colour = self.backend.scan(rows, scanned_from, colour_range)
         else:

@@ -215,14 +215,13 @@ class OnnxPolicy:
         return self.session.run([OUTPUT], {k: feed[k] for k in self.input_names})[0]
 
     def __call__(self, obs: Any) -> np.ndarray:
-        n = len(obs.scan_distance)
-        active = getattr(obs, "active", None)
-        rows = np.arange(n) if active is None else np.flatnonzero(active)
-        speeds = np.zeros((n, 2))
+        from training.stages.policy import chunked_rows  # loaded with ROWS_PER_PASS already
+
+        rows, padded = chunked_rows(obs, self.rows_per_pass)
+        speeds = np.zeros((len(obs.scan_distance), 2))
         if len(rows) == 0:
             return speeds
         chunk = self.rows_per_pass
-        padded = np.concatenate([rows, np.full(-len(rows) % chunk, rows[-1])])
         if np.asarray(obs.scan_colour).dtype != np.uint8:
             raise TypeError(
                 f"scan_colour must be uint8 RGB, got {np.asarray(obs.scan_colour).dtype}"

@@ -27,6 +27,18 @@ from training.net.checkpoint import load_checkpoint, load_model
 ROWS_PER_PASS = 64
 
 
+def chunked_rows(obs: Any, chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows a policy evaluates (the running slots where `obs.active` is given, else all)
+    and the same padded to whole chunks of `chunk` with copies of the last row (valid inputs
+    whose outputs are dropped), so every pass has one shape (ROWS_PER_PASS)."""
+    n = len(obs.scan_distance)
+    active = getattr(obs, "active", None)
+    rows = np.arange(n) if active is None else np.flatnonzero(active)
+    if len(rows) == 0:
+        return rows, rows
+    return rows, np.concatenate([rows, np.full(-len(rows) % chunk, rows[-1])])
+
+
 class NetworkPolicy:
     """`policy(obs)` -> (N, 2) float64 left/right wheel speeds (m/s), clamped to +-0.30.
 
@@ -119,15 +131,11 @@ class NetworkPolicy:
 
     @torch.inference_mode()
     def __call__(self, obs: Any) -> np.ndarray:
-        n = len(obs.scan_distance)
-        active = getattr(obs, "active", None)
-        rows = np.arange(n) if active is None else np.flatnonzero(active)
-        speeds = np.zeros((n, 2))
+        rows, padded = chunked_rows(obs, self.rows_per_pass)
+        speeds = np.zeros((len(obs.scan_distance), 2))
         if len(rows) == 0:
             return speeds
-        # Pad to whole chunks with copies of the last row (valid inputs, outputs dropped).
         chunk = self.rows_per_pass
-        padded = np.concatenate([rows, np.full(-len(rows) % chunk, rows[-1])])
         k = self.history
         if k > 1:  # each row's K scans, newest first, rows b*K .. b*K+K-1 (net.history_net)
             now = scan_features(obs.scan_distance[rows], obs.scan_colour[rows])

@@ -126,7 +126,7 @@ def _figure(sweep: Sweep, results: dict, folder: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    levels = [0.0 if sweep.option != "station_brightness" else 1.0, *sweep.levels]
+    levels = [getattr(Perturbations(), sweep.option), *sweep.levels]  # clean: its default
     names = ["clean", *(f"{sweep.option}={level:g}" for level in sweep.levels)]
     fig, ax = plt.subplots(figsize=(5.5, 3.6), constrained_layout=True)
     for who, style in (("learned", "-o"), ("expert", "--s")):

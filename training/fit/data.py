@@ -67,6 +67,28 @@ class SplitData(torch.utils.data.Dataset):
         lags = torch.arange(k, device=rows.device)
         return rows[:, None] - torch.minimum(lags[None, :], self.run_step[rows][:, None])
 
+    def chunk_rows(self, chunk: int) -> torch.Tensor:
+        """(N, K) the rows of the K commands each row's chunk is trained on: its own, then its
+        run's next K - 1; past the run's last row, that row again (the command repeated, not
+        masked: a run ends held at the goal, so the network learns to keep to it)."""
+        if self.run_step is None:
+            raise DataError("this split holds no run boundaries (run_step): use load_splits")
+        step = self.run_step.cpu()
+        n = len(step)
+        starts = step == 0
+        starts[0] = True
+        run = torch.cumsum(starts.long(), 0) - 1  # each row's run, 0 .. runs - 1
+        last = torch.cat([starts.nonzero()[1:, 0] - 1, torch.tensor([n - 1])])[run]
+        ahead = torch.arange(n)[:, None] + torch.arange(chunk)[None, :]
+        return torch.minimum(ahead, last[:, None]).to(self.target.device)
+
+    def command_targets(self, chunk: int = 1) -> torch.Tensor:
+        """(N, 2K) each row's target and its run's next K - 1 (`chunk_rows`): the targets of
+        the action-chunking network (training.net.chunk_net); K = 1: `target` itself."""
+        if chunk == 1:
+            return self.target
+        return self.target[self.chunk_rows(chunk)].reshape(len(self), 2 * chunk)
+
     def with_history(self, history: int) -> SplitData:
         """The same split (no copy) handing the network `history` scans per sample."""
         return replace(self, history=int(history))

@@ -38,16 +38,18 @@ def with_pose_loss(
 
 
 def with_sample_weights(
-    loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], columns: int = 2
 ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-    """`loss_fn` (an MSE on the command, the first 2 columns) with each sample's command error
-    weighed by the target's last column, normalised to the batch's mean weight."""
+    """`loss_fn` (an MSE on the command, the first `columns`: 2, or 2K for a chunk of K) with
+    each sample's command error weighed by the target's last column, normalised to the batch's
+    mean weight."""
 
     def loss(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         weight, target = target[:, -1:], target[:, :-1]
         root = (weight / weight.mean()).sqrt()
-        prediction = torch.cat([prediction[:, :2] * root, prediction[:, 2:]], 1)
-        return loss_fn(prediction, torch.cat([target[:, :2] * root, target[:, 2:]], 1))
+        c = columns
+        prediction = torch.cat([prediction[:, :c] * root, prediction[:, c:]], 1)
+        return loss_fn(prediction, torch.cat([target[:, :c] * root, target[:, c:]], 1))
 
     return loss
 

@@ -42,39 +42,42 @@ class TargetScale:
         """What a checkpoint stores to rebuild the scale (JSON-ready)."""
         return {"kind": self.kind, "mean": self.mean.tolist(), "std": self.std.tolist()}
 
+    # Wheel commands come as (N, 2), or as (N, 2K) for K commands each (the action-chunking
+    # network's targets and fc3: training.net.chunk_net): each pair is scaled alike.
+
     def to_z(self, wheels: torch.Tensor) -> torch.Tensor:
         if self.kind == "none":
             return wheels
         a, mean, std = (x.to(wheels) for x in (self.a, self.mean, self.std))
-        return (wheels @ a.T - mean) / std
+        pairs = wheels.reshape(-1, 2)
+        return ((pairs @ a.T - mean) / std).reshape(wheels.shape)
 
     def to_wheels(self, z: torch.Tensor) -> torch.Tensor:
         if self.kind == "none":
             return z
         a_inv, mean, std = (x.to(z) for x in (torch.linalg.inv(self.a), self.mean, self.std))
-        return (z * std + mean) @ a_inv.T
+        return ((z.reshape(-1, 2) * std + mean) @ a_inv.T).reshape(z.shape)
 
-    def folded(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """A copy of a network's `state_dict` whose last layer (fc3) outputs wheel speeds."""
+    def _refold(self, state, m: torch.Tensor, shift: torch.Tensor) -> dict[str, torch.Tensor]:
+        """A copy of `state` whose fc3 gives m @ y + shift for each pair y of its outputs."""
         out = {k: v.clone() for k, v in state.items()}
         if self.kind == "none":
             return out
-        m = torch.linalg.inv(self.a) @ torch.diag(self.std)
         weight, bias = state["fc3.weight"].double(), state["fc3.bias"].double()
-        out["fc3.weight"] = (m @ weight).to(state["fc3.weight"].dtype)
-        out["fc3.bias"] = (m @ bias + torch.linalg.inv(self.a) @ self.mean).to(
-            state["fc3.bias"].dtype
-        )
+        blocks = range(0, len(bias), 2)  # one pair of rows per command, each as a lone fc3's
+        weight = torch.cat([m @ weight[k : k + 2] for k in blocks])
+        bias = torch.cat([m @ bias[k : k + 2] + shift for k in blocks])
+        out["fc3.weight"] = weight.to(state["fc3.weight"].dtype)
+        out["fc3.bias"] = bias.to(state["fc3.bias"].dtype)
         return out
+
+    def folded(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """A copy of a network's `state_dict` whose last layer (fc3) outputs wheel speeds."""
+        a_inv = torch.linalg.inv(self.a)
+        return self._refold(state, a_inv @ torch.diag(self.std), a_inv @ self.mean)
 
     def unfolded(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """The inverse of `folded`: a wheel-output network made to output standardised targets
         (to warm-start training from a saved checkpoint)."""
-        out = {k: v.clone() for k, v in state.items()}
-        if self.kind == "none":
-            return out
-        m = torch.diag(1 / self.std) @ self.a  # z = (w A^T - mean) / std on fc3's output
-        weight, bias = state["fc3.weight"].double(), state["fc3.bias"].double()
-        out["fc3.weight"] = (m @ weight).to(state["fc3.weight"].dtype)
-        out["fc3.bias"] = (m @ bias - self.mean / self.std).to(state["fc3.bias"].dtype)
-        return out
+        # z = (w A^T - mean) / std on fc3's output
+        return self._refold(state, torch.diag(1 / self.std) @ self.a, -self.mean / self.std)

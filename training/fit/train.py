@@ -142,13 +142,14 @@ def _training_targets(config: TrainConfig, splits, train_data, scale, loss_fn):
     station's true pose for a pose network, then each sample's weight), and that loss."""
     pose = config.model.estimates_pose
     train_loss_fn = with_pose_loss(loss_fn, config.pose_weight) if pose else loss_fn
-    z_train = scale.to_z(train_data.target)
+    chunk = getattr(config.model, "chunk", 1)  # commands per sample (training.net.chunk_net)
+    z_train = scale.to_z(train_data.command_targets(chunk))
     if pose:  # the station's true pose, after the command, for the pose loss
         z_train = torch.cat([z_train, train_data.station.to(z_train)], 1)
     if config.near_goal_weight != 1:
         weights = near_goal_weights(splits["train"].position_error, config.near_goal_weight)
         z_train = torch.cat([z_train, weights.to(z_train)], 1)
-        train_loss_fn = with_sample_weights(train_loss_fn)
+        train_loss_fn = with_sample_weights(train_loss_fn, 2 * chunk)
     z_train = z_train.contiguous()
     return z_train, train_loss_fn
 
@@ -283,7 +284,8 @@ def _train(
         train_data = splits["train"].to(device)
         val_data = splits["validation"].to(device)
         z_train, train_loss_fn = _training_targets(config, splits, train_data, scale, loss_fn)
-        z_val = scale.to_z(val_data.target).contiguous()
+        chunk = getattr(config.model, "chunk", 1)
+        z_val = scale.to_z(val_data.command_targets(chunk)).contiguous()
         bar = tqdm(
             total=config.max_epochs,
             initial=len(state["history"]),
@@ -377,8 +379,9 @@ def _validate(model, data, z_target, scale: TargetScale, loss_fn, config: TrainC
         model.forward_parts(scan, goal) for scan, goal, _ in data.batches(config.batch_size * 16)
     ]
     z = torch.cat([speeds for speeds, _ in parts])
-    loss = float(loss_fn(z, z_target))
-    metrics = regression_metrics(scale.to_wheels(z).cpu().numpy(), data.target.cpu().numpy())
+    loss = float(loss_fn(z, z_target))  # all of a chunking network's commands; R²: this step's
+    now = scale.to_wheels(z[:, :2].contiguous())
+    metrics = regression_metrics(now.cpu().numpy(), data.target.cpu().numpy())
     scores = {
         f"val_{key}_{quantity.split('_')[0]}": metrics[quantity][key]
         for quantity in ("linear_velocity", "angular_velocity")

@@ -31,15 +31,19 @@ def forward_macs(config: ModelConfig) -> dict[str, int]:
     """Multiply-accumulates per sample of each conv and linear layer's forward pass."""
     macs: dict[str, int] = {}
     channels, length = SCAN_CHANNELS, SCAN_SIZE
-    pool = POOLS[config.arch]
-    for index, (out_channels, kernel, stride) in enumerate(CONVS[config.arch]):
+    trunk = getattr(config, "trunk", config.arch)  # the history and chunking families' stack
+    # The history network runs it on K scans, its fc1 on their features; the chunking one's
+    # fc3 gives K commands.
+    scans, commands = getattr(config, "history", 1), getattr(config, "chunk", 1)
+    pool = POOLS[trunk]
+    for index, (out_channels, kernel, stride) in enumerate(CONVS[trunk]):
         length = (length - 1) // stride + 1
-        macs[f"conv{index + 1}"] = out_channels * channels * kernel * length
+        macs[f"conv{index + 1}"] = scans * out_channels * channels * kernel * length
         channels = out_channels
         if pool and pool[0] == index:
             length = (length + 2 * pool[3] - pool[1]) // pool[2] + 1
-    inputs = (channels * length, *HIDDEN)
-    outputs = (*HIDDEN, OUTPUT_SIZE)
+    inputs = (scans * channels * length, *HIDDEN)
+    outputs = (*HIDDEN, OUTPUT_SIZE * commands)
     for index in range(3):
         macs[f"fc{index + 1}"] = (inputs[index] + goal_columns(config)[index]) * outputs[index]
     if config.estimates_pose:

@@ -7,8 +7,9 @@ paper's (docs/PAPER.md, "Networks") unless marked ours.
 from __future__ import annotations
 
 import importlib
+import math
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import Any, ClassVar
 
 from marxbot_mj.episode import tasks
 from marxbot_mj.fields import validate
@@ -136,10 +137,13 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        if (self.arch == HISTORY) != isinstance(self, HistoryNetConfig):
+        # Each arch's config is the class registered for it: a family's own options (and so
+        # its behaviour) cannot be dropped by building a plain ModelConfig of its name.
+        kind = architecture(self.arch).config
+        if not isinstance(self, kind) or (type(self) is not kind and type(self) in _families()):
             raise ValueError(
-                f"the {HISTORY} network's config is a HistoryNetConfig (training.net.config), "
-                f"and a HistoryNetConfig's arch is {HISTORY}"
+                f"the {self.arch} network's config is a {kind.__name__} (training.net.config), "
+                f"not a {type(self).__name__}"
             )
         pose = self.goal_conditioned and self.goal_join == "pose"
         if pose != isinstance(self, PoseNetConfig):
@@ -194,29 +198,41 @@ class ModelConfig:
     @classmethod
     def option_variants(cls) -> tuple[type, ...]:
         """The config classes whose fields the command line offers as one set of options."""
-        return (ModelConfig, PoseNetConfig, HistoryNetConfig)
+        return (ModelConfig, PoseNetConfig, *_families())
+
+    @classmethod
+    def family_fields(cls) -> tuple[str, ...]:
+        """The fields only this family's config has (refused with another --arch)."""
+        return tuple(name for name in cls.__dataclass_fields__ if name not in _BASE_FIELDS)
 
     @classmethod
     def from_options(cls, values: dict[str, Any]) -> ModelConfig:
-        """The config the command line's options describe: a PoseNetConfig where the goal joins
-        through the pose estimate, else a ModelConfig (refusing the pose network's options)."""
+        """The config the command line's options describe: the class registered for --arch (a
+        PoseNetConfig where a plain network's goal joins through the pose estimate), refusing
+        the options of the other families and of the pose network."""
         pose = values.get("goal_conditioned") and values.get("goal_join") == "pose"
         if not pose and values.get("estimate_turns", 1) != 1:
             raise ValueError(
                 "estimate_turns averages the station's estimate, so it needs a network that "
                 "estimates it: add --goal-conditioned --goal-join pose, or drop --estimate-turns"
             )
-        history = values.get("arch") == HISTORY
-        if not history:
-            for name in HistoryNetConfig.history_fields():
-                default = HistoryNetConfig.__dataclass_fields__[name].default
-                if values.get(name, default) != default:
+        kind = architecture(values.get("arch", "baseline")).config
+        for entry in ARCHITECTURES:
+            other = entry.config
+            for name in other.family_fields() if other is not kind else ():
+                default = other.__dataclass_fields__[name].default
+                if name not in kind.__dataclass_fields__ and values.get(name, default) != default:
                     raise ValueError(
-                        f"{name} is an option of the scan-history network: add --arch "
-                        f"{HISTORY}, or drop --{name.replace('_', '-')}"
+                        f"{name} is an option of the {getattr(other, 'FAMILY', entry.name)} "
+                        f"network: add --arch {entry.name}, or drop --{name.replace('_', '-')}"
                     )
-        kind = HistoryNetConfig if history else PoseNetConfig if pose else ModelConfig
+        kind = PoseNetConfig if kind is ModelConfig and pose else kind
         return kind(**{k: v for k, v in values.items() if k in kind.__dataclass_fields__})
+
+
+def _families() -> tuple[type, ...]:
+    """The config classes of the registered families other than the paper's ModelConfig."""
+    return tuple(dict.fromkeys(e.config for e in ARCHITECTURES if e.config is not ModelConfig))
 
 
 @dataclass(frozen=True)
@@ -254,8 +270,10 @@ class PoseNetConfig(ModelConfig):
         return True
 
 
+_BASE_FIELDS = frozenset(ModelConfig.__dataclass_fields__)
 HISTORY = "history"  # ours: the scan-history network (training.net.history_net)
-HISTORY_TRUNKS = ARCHS  # the conv stacks it runs on each scan of the history
+CHUNK = "chunk"  # ours, after ACT: the action-chunking network (training.net.chunk_net)
+TRUNKS = ARCHS  # the conv stacks the history and chunking networks run on a scan
 
 
 @dataclass(frozen=True)
@@ -264,6 +282,7 @@ class HistoryNetConfig(ModelConfig):
     conv stacks (`trunk`) runs on each of the last `history` scans with shared weights; fc1
     sees all their features (and the goal, goal-conditioned), then fc2, fc3 as the paper's."""
 
+    FAMILY: ClassVar[str] = "scan-history"
     arch: str = field(
         default=HISTORY, metadata=dict(ModelConfig.__dataclass_fields__["arch"].metadata)
     )
@@ -275,23 +294,61 @@ class HistoryNetConfig(ModelConfig):
     )  # fmt: skip
     trunk: str = field(
         default="baseline",
-        metadata={"help": f"for --arch {HISTORY}: the paper's conv stack run on each scan "
-                  "(shared weights)", "choices": HISTORY_TRUNKS},
+        metadata={"help": f"for --arch {HISTORY} or {CHUNK}: the paper's conv stack the network "
+                  "runs on a scan (on each scan of the history, shared weights)",
+                  "choices": TRUNKS},
     )  # fmt: skip
 
     def __post_init__(self) -> None:
         if self.goal_conditioned and self.goal_join != "fc1":
-            raise ValueError(f"the {HISTORY} network's goal joins at fc1: --goal-join fc1")
+            raise ValueError(f"the {self.arch} network's goal joins at fc1: --goal-join fc1")
         super().__post_init__()
-
-    @classmethod
-    def history_fields(cls) -> tuple[str, ...]:
-        """The fields only this config has (refused with another --arch)."""
-        return ("history", "trunk")
 
     @property
     def name(self) -> str:
         return f"{self.trunk}+history{self.history}" + super().name[len(self.arch) :]
+
+
+@dataclass(frozen=True)
+class ChunkNetConfig(ModelConfig):
+    """Ours, after ACT (Zhao et al. 2023, "action chunking with temporal ensembling";
+    `training.net.chunk_net.ChunkNet`): the paper's network (`trunk`) with fc3 predicting the
+    next `chunk` wheel commands from the current scan (and goal). Driving, each step's command
+    is the weighted mean of the overlapping chunks' predictions for it, weights exp(-m i), i = 0
+    the oldest (`ensemble_decay` m; training.stages.ensemble)."""
+
+    FAMILY: ClassVar[str] = "action-chunking"
+    arch: str = field(
+        default=CHUNK, metadata=dict(ModelConfig.__dataclass_fields__["arch"].metadata)
+    )
+    chunk: int = field(
+        default=8,
+        metadata={"help": f"for --arch {CHUNK}: the wheel commands the network predicts, this "
+                  "step's and the next ones' (0.1 s each); trained on the expert's next "
+                  "commands in the same run, its last one repeated past the run's end",
+                  "low": 2, "high": 64, "what": "a number of control steps"},
+    )  # fmt: skip
+    trunk: str = field(
+        default="baseline", metadata=dict(HistoryNetConfig.__dataclass_fields__["trunk"].metadata)
+    )
+    ensemble_decay: float = field(
+        default=0.01,  # ACT's m (their code's k = 0.01)
+        metadata={"help": f"for --arch {CHUNK}: ACT's temporal ensembling, weights exp(-m i) "
+                  "over the predictions of this step's command, i = 0 the oldest (ACT: 0.01; "
+                  "0: their plain mean; negative: the newer count more)"},
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        if self.goal_conditioned and self.goal_join != "fc1":
+            raise ValueError(f"the {self.arch} network's goal joins at fc1: --goal-join fc1")
+        if not math.isfinite(self.ensemble_decay) or abs(self.ensemble_decay) > 10:
+            raise ValueError(f"ensemble_decay must be in [-10, 10], got {self.ensemble_decay!r}")
+        super().__post_init__()
+
+    @property
+    def name(self) -> str:
+        decay = f"+m{self.ensemble_decay:g}" if self.ensemble_decay != 0.01 else ""
+        return f"{self.trunk}+chunk{self.chunk}{decay}" + super().name[len(self.arch) :]
 
 
 for _name, _help in zip(
@@ -310,6 +367,15 @@ register_architecture(
         "--history scans, fc1 on all their features",
         "training.net.history_net:HistoryNet",
         HistoryNetConfig,
+    )
+)
+register_architecture(
+    Architecture(
+        CHUNK,
+        "ours, after ACT: the paper's network (--trunk) predicting the next --chunk wheel "
+        "commands, driven by temporal ensembling of the overlapping chunks",
+        "training.net.chunk_net:ChunkNet",
+        ChunkNetConfig,
     )
 )
 

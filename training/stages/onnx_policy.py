@@ -9,6 +9,12 @@ the graph (docs/ONNX.md):
     `NetworkPolicy` clamps them (per wheel, or keeping the curvature for networks trained on
     `expert_command`).
 
+An action-chunking network (training.net.chunk_net) is exported as its per-step graph, the same
+inputs -> wheel_speed_chunks (N, K, 2) float64 m/s, each command clamped so; the temporal
+ensemble of the overlapping chunks is state between calls, kept outside the graph by
+`OnnxPolicy` with NetworkPolicy's code (training.stages.ensemble); the metadata's `chunk` and
+`ensemble_decay` say how (docs/POLICIES.md).
+
 The file's `metadata_props` say what `evaluate` needs without the checkpoint: the format and
 its version, the task, the station, the training station, whether a goal is an input, the clamp,
 and `info`, the checkpoint's info (model and training configs, the training dataset with its
@@ -34,6 +40,7 @@ VERSION = 1
 OPSET = 17
 INPUTS = ("scan_distance", "scan_colour", "goal")
 OUTPUT = "wheel_speeds"
+CHUNK_OUTPUT = "wheel_speed_chunks"  # an action-chunking network's (N, K, 2)
 
 
 class OnnxPolicyError(ValueError):
@@ -78,6 +85,8 @@ def _graph_module(policy: Any) -> Any:
 
         model.estimate = averaged
 
+    chunk = getattr(policy, "chunk", 1)  # commands per pass (training.net.chunk_net)
+
     class Graph(torch.nn.Module):
         def __init__(self) -> None:
             super().__init__()
@@ -86,7 +95,11 @@ def _graph_module(policy: Any) -> Any:
         def forward(self, distance, colour, goal=None):
             # scan_features: colours / 255 (float32), distance as the fourth channel; (B, 4, 180).
             scan = torch.cat([colour.to(torch.float32) / 255.0, distance[..., None]], -1)
-            wheels = self.model(scan.transpose(1, 2), goal)
+            if chunk > 1:  # (B, K, 2), the batch kept symbolic; clamped per command
+                wheels = self.model.forward_parts(scan.transpose(1, 2), goal)[0]
+                wheels = wheels.view(-1, chunk, 2)
+            else:
+                wheels = self.model(scan.transpose(1, 2), goal)
             if not policy.keeps_curvature:
                 return wheels.clamp(-MAX_WHEEL_SPEED, MAX_WHEEL_SPEED).to(torch.float64)
             # clamp_keeping_curvature, in float64 as NetworkPolicy runs it.
@@ -112,12 +125,12 @@ def export_policy(model_dir: str | Path, out: str | Path, *, batch: int = 64) ->
     if out.suffix != ".onnx":
         raise OnnxPolicyError(f"--out {out} must end in .onnx")
     policy = NetworkPolicy.from_checkpoint(model_dir)
-    history = int(getattr(policy.model.config, "history", 1))
-    if history > 1:  # the scan-history network keeps each run's last scans between calls
+    if policy.scans > 1:  # the scan-history network keeps each run's last scans between calls
         raise OnnxPolicyError(
-            f"{model_dir}'s network remembers each run's last {history} scans; export-policy "
-            "writes feed-forward networks only (a graph without state)"
+            f"{model_dir}'s network remembers each run's last {policy.scans} scans; "
+            "export-policy writes feed-forward and action-chunking networks only"
         )
+    output = CHUNK_OUTPUT if policy.chunk > 1 else OUTPUT
     info = policy.info
     graph = _graph_module(policy)
     names = list(INPUTS if policy.is_goal_conditioned else INPUTS[:2])
@@ -133,8 +146,8 @@ def export_policy(model_dir: str | Path, out: str | Path, *, batch: int = 64) ->
         warnings.simplefilter("ignore")  # the legacy exporter's deprecation and trace notes
         torch.onnx.export(
             graph, tuple(example), str(temporary), dynamo=False, opset_version=OPSET,
-            input_names=names, output_names=[OUTPUT],
-            dynamic_axes={name: {0: "batch"} for name in [*names, OUTPUT]},
+            input_names=names, output_names=[output],
+            dynamic_axes={name: {0: "batch"} for name in [*names, output]},
         )  # fmt: skip
     proto = onnx.load(str(temporary))
     dataset = info["dataset"]
@@ -150,13 +163,16 @@ def export_policy(model_dir: str | Path, out: str | Path, *, batch: int = 64) ->
         "source_network": network_digest(model_dir),
         "info": json.dumps(info, default=str),
     }
+    if policy.chunk > 1:  # what OnnxPolicy needs to blend the chunks as NetworkPolicy does
+        metadata["chunk"] = str(policy.chunk)
+        metadata["ensemble_decay"] = repr(policy.ensemble.decay)
     for key, value in metadata.items():
         proto.metadata_props.add(key=key, value=value)
     proto.producer_name = "marxbot-mj export-policy"
     onnx.checker.check_model(proto)
     onnx.save(proto, str(temporary))
     temporary.replace(out)
-    return {"out": str(out), "inputs": names, "output": OUTPUT, **metadata, "info": None}
+    return {"out": str(out), "inputs": names, "output": output, **metadata, "info": None}
 
 
 class OnnxPolicy:
@@ -164,9 +180,12 @@ class OnnxPolicy:
     wheel speeds (m/s); `reset(n)`; `is_goal_conditioned`, `info` (the checkpoint's), `digest`.
 
     One intra-op thread, and the rows run in chunks of exactly `ROWS_PER_PASS` (the last one
-    padded), as NetworkPolicy runs them: a run's commands do not depend on the other runs."""
+    padded), as NetworkPolicy runs them: a run's commands do not depend on the other runs.
+    An action-chunking file's chunks are blended per slot as NetworkPolicy blends them
+    (`reset_slots`; obs.run, obs.step)."""
 
     def __init__(self, path: str | Path):
+        from training.stages.ensemble import TemporalEnsemble
         from training.stages.policy import ROWS_PER_PASS
 
         onnx, ort = _onnx_modules()
@@ -205,14 +224,27 @@ class OnnxPolicy:
             proto.SerializeToString(), options, providers=["CPUExecutionProvider"]
         )
         self.input_names = [i.name for i in self.session.get_inputs()]
+        self.chunk = int(metadata.get("chunk", 1))
+        self.history = self.chunk  # steps of memory (a DAgger mixture reads it)
+        self.output = CHUNK_OUTPUT if self.chunk > 1 else OUTPUT
+        self.ensemble = None
+        if self.chunk > 1:
+            self.ensemble = TemporalEnsemble(self.chunk, float(metadata["ensemble_decay"]))
 
     def reset(self, n_runs: int) -> None:
-        """Start of a batch of runs: the network is feed-forward, so nothing to clear."""
+        """Start of a batch of runs: an action-chunking file forgets every slot's chunks."""
         self.n_runs = n_runs
+        if self.ensemble is not None:
+            self.ensemble.allocate(n_runs)
+
+    def reset_slots(self, slots: np.ndarray) -> None:
+        """New runs start in `slots`: their chunks start afresh."""
+        if self.ensemble is not None:
+            self.ensemble.forget(slots)
 
     def run(self, feed: dict[str, np.ndarray]) -> np.ndarray:
         """The graph on one batch of raw inputs (any size), as it is."""
-        return self.session.run([OUTPUT], {k: feed[k] for k in self.input_names})[0]
+        return self.session.run([self.output], {k: feed[k] for k in self.input_names})[0]
 
     def __call__(self, obs: Any) -> np.ndarray:
         from training.stages.policy import chunked_rows  # loaded with ROWS_PER_PASS already
@@ -236,7 +268,12 @@ class OnnxPolicy:
             self.run({k: v[start : start + chunk] for k, v in feed.items()})
             for start in range(0, len(padded), chunk)
         ]
-        speeds[rows] = np.concatenate(out)[: len(rows)]
+        wheels = np.concatenate(out)[: len(rows)]
+        if self.ensemble is not None:  # the graph clamped each command; their blend is within
+            from marxbot_mj.world.constants import MAX_WHEEL_SPEED
+
+            wheels = np.clip(self.ensemble(obs, rows, wheels), -MAX_WHEEL_SPEED, MAX_WHEEL_SPEED)
+        speeds[rows] = wheels
         return speeds
 
 

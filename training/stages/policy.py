@@ -12,6 +12,7 @@ from marxbot_mj.expert.law import clamp_keeping_curvature
 from marxbot_mj.world.constants import MAX_WHEEL_SPEED, SCAN_RAYS
 from training.fit.data import scan_features
 from training.net.checkpoint import load_checkpoint, load_model
+from training.stages.ensemble import TemporalEnsemble
 
 # Rows per forward pass. The float rounding of the conv and matmul kernels follows the shape of
 # the batch they are given (measured, torch 2.13 CPU, AVX-512: a matmul of fewer than about 10
@@ -56,6 +57,16 @@ class NetworkPolicy:
     (`SplitData.history_rows`). A slot called again at the same step has its newest scan
     replaced, not shifted in; a slot that skipped steps (a caller that did not call the policy
     at every step of the run) starts afresh too, counted in `history_restarts`.
+
+    An action-chunking network (`training.net.chunk_net`: its config's `chunk` K > 1) predicts
+    each step the next K commands; the command applied is ACT's temporal ensemble of the
+    overlapping chunks' predictions for this step (`training.stages.ensemble`), kept per slot
+    and started afresh with a slot's new run, by `obs.run` and `obs.step` too. Each predicted
+    command is clamped as a feed-forward network's is, then blended (a convex combination, so
+    within the clamp). `ensemble_decay`: another m than the config's (to measure it).
+
+    `history`: the control steps of memory (the scans seen, or the chunks blended); a DAgger
+    mixture shows a learner with more than 1 every step, driving or not.
     """
 
     def __init__(
@@ -63,6 +74,7 @@ class NetworkPolicy:
         model: torch.nn.Module,
         device: str | torch.device = "cpu",
         info: dict[str, Any] | None = None,
+        ensemble_decay: float | None = None,
     ):
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
@@ -74,7 +86,13 @@ class NetworkPolicy:
         target = self.info.get("train", {}).get("target")
         self.keeps_curvature = target == "expert_command"
         self.rows_per_pass = ROWS_PER_PASS
-        self.history = int(getattr(model.config, "history", 1))
+        self.scans = int(getattr(model.config, "history", 1))  # per sample (net.history_net)
+        self.chunk = int(getattr(model.config, "chunk", 1))  # commands per pass (net.chunk_net)
+        self.history = max(self.scans, self.chunk)
+        self.ensemble = None
+        if self.chunk > 1:
+            decay = model.config.ensemble_decay if ensemble_decay is None else ensemble_decay
+            self.ensemble = TemporalEnsemble(self.chunk, decay)
         self.history_restarts = 0
         self._scans: np.ndarray | None = None  # (N, K, 180, 4) each slot's last K scans
         self._run = self._step = np.zeros(0, np.int64)  # (N,) what each slot's scans are of
@@ -86,18 +104,22 @@ class NetworkPolicy:
 
     def reset(self, n_runs: int) -> None:
         """Start of a batch of runs: a feed-forward network has nothing to clear; a network
-        with memory forgets every slot's scans."""
+        with memory forgets every slot's scans or chunks."""
         self.n_runs = n_runs
-        if self.history > 1:
+        if self.scans > 1:
             self._allocate(n_runs)
+        if self.ensemble is not None:
+            self.ensemble.allocate(n_runs)
 
     def reset_slots(self, slots: np.ndarray) -> None:
-        """New runs start in `slots`: their scan history starts afresh at their next call."""
-        if self.history > 1 and self._scans is not None:
+        """New runs start in `slots`: their scan history or chunks start afresh."""
+        if self.scans > 1 and self._scans is not None:
             self._run[np.asarray(slots, dtype=np.int64)] = -1
+        if self.ensemble is not None:
+            self.ensemble.forget(slots)
 
     def _allocate(self, n: int) -> None:
-        self._scans = np.zeros((n, self.history, SCAN_RAYS, 4), np.float32)
+        self._scans = np.zeros((n, self.scans, SCAN_RAYS, 4), np.float32)
         self._run = np.full(n, -1, np.int64)
         self._step = np.full(n, -1, np.int64)
 
@@ -108,7 +130,7 @@ class NetworkPolicy:
         if run is None or step is None:
             raise ValueError(
                 f"the {self.model.config.name} network remembers each run's last "
-                f"{self.history} scans, so its observations must say each slot's run and "
+                f"{self.scans} scans, so its observations must say each slot's run and "
                 "control step (obs.run, obs.step: runner.rollout.BatchObservation)"
             )
         n = len(obs.scan_distance)
@@ -136,7 +158,7 @@ class NetworkPolicy:
         if len(rows) == 0:
             return speeds
         chunk = self.rows_per_pass
-        k = self.history
+        k = self.scans
         if k > 1:  # each row's K scans, newest first, rows b*K .. b*K+K-1 (net.history_net)
             now = scan_features(obs.scan_distance[rows], obs.scan_colour[rows])
             history = self._remember(obs, rows, now)
@@ -149,15 +171,21 @@ class NetworkPolicy:
         if self.is_goal_conditioned:
             goal = np.asarray(obs.goal, dtype=np.float32)[padded]
             goal = torch.from_numpy(goal).to(self.device)
+        # A chunking network's every command (B, 2K); else its forward, this step's (B, 2).
+        run = self.model if self.ensemble is None else lambda *x: self.model.forward_parts(*x)[0]
         out = []
         for start in range(0, len(rows), chunk):
             part = slice(start, start + chunk)
             scans = slice(start * k, (start + chunk) * k)
-            out.append(self.model(scan[scans], None if goal is None else goal[part]))
-        wheels = torch.cat(out)[: len(rows)]
+            out.append(run(scan[scans], None if goal is None else goal[part]))
+        wheels = torch.cat(out)[: len(rows)].reshape(-1, 2)  # (R * K, 2): one command a row
         if self.keeps_curvature:
-            speeds[rows] = clamp_keeping_curvature(wheels.double().cpu().numpy(), MAX_WHEEL_SPEED)
+            wheels = clamp_keeping_curvature(wheels.double().cpu().numpy(), MAX_WHEEL_SPEED)
         else:
-            wheels = wheels.clamp(-MAX_WHEEL_SPEED, MAX_WHEEL_SPEED)
-            speeds[rows] = wheels.double().cpu().numpy()
+            wheels = wheels.clamp(-MAX_WHEEL_SPEED, MAX_WHEEL_SPEED).double().cpu().numpy()
+        if self.ensemble is None:
+            speeds[rows] = wheels
+        else:
+            blended = self.ensemble(obs, rows, wheels.reshape(len(rows), self.chunk, 2))
+            speeds[rows] = np.clip(blended, -MAX_WHEEL_SPEED, MAX_WHEEL_SPEED)  # ulps of sums
         return speeds

@@ -22,6 +22,7 @@ TOOLS = Path(__file__).resolve().parent.parent / "tools"
         "card_report.py",
         "expert_rates.py",
         "published.py",
+        "substeps_study.py",
     ],
 )
 def test_a_tool_answers_help(script):

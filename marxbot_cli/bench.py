@@ -13,6 +13,7 @@ from pathlib import Path
 
 from marxbot_cli.options import HelpFormatter, add_options, build_or_exit
 from marxbot_mj.expert import registry as experts
+from marxbot_mj.runner.backend import Simulator
 from training.fit.config import TARGETS
 from training.stages.presets import PAPER_LABELS
 
@@ -32,6 +33,9 @@ class GenerateBench:
         metadata={"help": "the expert to generate with; default: the episode's default",
                   "choices": experts.names},
     )  # fmt: skip
+    simulator: Simulator = field(
+        default_factory=Simulator, metadata={"help": "the backend generating (and stepping)"}
+    )
 
     def __post_init__(self) -> None:
         for name in ("runs", "repeat"):
@@ -149,8 +153,9 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
         config = build_or_exit(parser, GenerateBench, args)
         result = bench_generate(
-            runs=config.runs, threads=config.threads, repeat=config.repeat, expert=config.expert
-        )
+            runs=config.runs, threads=config.threads, repeat=config.repeat, expert=config.expert,
+            simulator=config.simulator,
+        )  # fmt: skip
     elif args.bench == "vector":
         from marxbot_mj.bench import bench_vector
 

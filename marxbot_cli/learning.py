@@ -11,6 +11,7 @@ from pathlib import Path
 from marxbot_cli.options import add_options, build_or_exit
 from marxbot_cli.simulation import RAY_HELP, thread_count
 from marxbot_mj.episode.perturbations import Perturbations
+from marxbot_mj.runner.backend import Simulator
 from training.fit.config import TrainConfig
 from training.stages.config import DaggerConfig, EvaluateConfig
 from training.stages.presets import DEFAULT_DATA, DEFAULT_OUT, PRESETS
@@ -111,6 +112,7 @@ def add(name: str, parser: argparse.ArgumentParser) -> None:
     elif name == "dagger":
         add_options(parser, DaggerConfig, exclude=("augment",))  # the episode has them
         add_options(parser, DaggerCommand)
+        add_options(parser, Simulator)
         parser.set_defaults(run=lambda args: _dagger(parser, args))
     elif name == "train":
         add_options(parser, TrainConfig)
@@ -119,6 +121,7 @@ def add(name: str, parser: argparse.ArgumentParser) -> None:
     elif name == "evaluate":
         add_options(parser, EvaluateConfig)
         add_options(parser, EvaluateCommand)
+        add_options(parser, Simulator)
         add_options(parser, Perturbations)
         parser.set_defaults(run=lambda args: _evaluate(parser, args))
     else:
@@ -145,9 +148,11 @@ def _dagger(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
     config = build_or_exit(parser, DaggerConfig, args)
     command = build_or_exit(parser, DaggerCommand, args)
+    simulator = build_or_exit(parser, Simulator, args)
     state = run_dagger(
-        config, command.out, round_zero=command.round_zero, threads=thread_count(command.threads)
-    )
+        config, command.out, round_zero=command.round_zero,
+        threads=thread_count(command.threads), simulator=simulator,
+    )  # fmt: skip
     for row in state["rounds"]:
         print(
             f"round {row['round']} (beta {row['beta']:g}): docking {row['success_docking']:.1%}, "
@@ -221,9 +226,10 @@ def _evaluate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     config = build_or_exit(parser, EvaluateConfig, args)
     command = build_or_exit(parser, EvaluateCommand, args)
     world = build_or_exit(parser, Perturbations, args)  # the runs' world: perfect unless given
+    simulator = build_or_exit(parser, Simulator, args)
     metrics = evaluate(
         command.model, command.out, config, threads=thread_count(command.threads),
-        overwrite=command.overwrite, perturbations=world,
+        overwrite=command.overwrite, perturbations=world, simulator=simulator,
     )  # fmt: skip
     print(format_metrics(metrics))
     print(f"metrics: {command.out / 'metrics.json'}; figures: {command.out / 'figures'}/")
@@ -260,8 +266,8 @@ def _experiment(command: ExperimentCommand) -> int:
             print(
                 f"{preset.name:12s} {preset.description}\n{'':14s}{preset.data_runs} expert runs "
                 f"per dataset, the {preset.recipe} recipe, {preset.eval_runs} closed-loop runs; "
-                f"about {preset.minutes():.0f} min on the 2-core AMD EPYC (AVX2) of "
-                "docs/BENCHMARKS.md, about 0.6 of that on its 2-core Xeon (AVX-512)"
+                f"about {preset.minutes():.0f} min on a 2-core AMD EPYC (AVX2) VM (an "
+                "estimate from its measured rates, training.stages.presets.RATES)"
             )
             for t in preset.trainings:
                 print(f"{'':14s}- {t.name}: {_describe(preset, t)}")

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from marxbot_cli.options import add_options, build_or_exit
 from marxbot_mj.episode.runs import GenerateConfig
+from marxbot_mj.runner.backend import Simulator
 
 
 def thread_count(threads: int) -> int:
@@ -88,6 +89,7 @@ def add(name: str, parser: argparse.ArgumentParser) -> None:
     if name == "generate":
         add_options(parser, GenerateConfig)
         add_options(parser, GenerateCommand)
+        add_options(parser, Simulator)
         parser.set_defaults(run=lambda args: _generate(parser, args))
     elif name == "check":
         add_options(parser, CheckCommand)
@@ -108,9 +110,14 @@ def _generate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
     config = build_or_exit(parser, GenerateConfig, args)
     command = build_or_exit(parser, GenerateCommand, args)
+    simulator = build_or_exit(parser, Simulator, args)
+    if command.ray and simulator != Simulator():
+        parser.error(
+            "--ray simulates its shards on the mujoco backend: drop --backend/--backend-device"
+        )
     # Held through the figures and recordings too; the dataset writer shares the claim.
     with claim(command.out, DATASET_OUTPUT, overwrite=command.overwrite, nestable=True) as output:
-        summary = _simulate(config, command)
+        summary = _simulate(config, command, simulator)
         if command.figures:
             from marxbot_mj.plots import plot_dataset
 
@@ -124,7 +131,7 @@ def _generate(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     return 0
 
 
-def _simulate(config: GenerateConfig, command: GenerateCommand) -> dict:
+def _simulate(config: GenerateConfig, command: GenerateCommand, simulator: Simulator) -> dict:
     from marxbot_mj.runner.generate import generate
 
     if command.ray:
@@ -135,8 +142,9 @@ def _simulate(config: GenerateConfig, command: GenerateCommand) -> dict:
             overwrite=command.overwrite,
         )  # fmt: skip
     return generate(
-        config, command.out, threads=thread_count(command.threads), overwrite=command.overwrite
-    )
+        config, command.out, threads=thread_count(command.threads), overwrite=command.overwrite,
+        simulator=simulator,
+    )  # fmt: skip
 
 
 def _print_summary(summary: dict) -> None:

@@ -17,6 +17,7 @@ import mujoco.batch
 import numpy as np
 
 from marxbot_mj.data.provenance import cpu_name
+from marxbot_mj.runner.backend import Simulator
 from marxbot_mj.world import constants as C
 
 
@@ -127,19 +128,21 @@ def bench_physics(seconds: float = 2.0, rounds: int = 5) -> dict[str, Any]:
     return result
 
 
-def _bare_replay_control_steps_per_s(dataset_dir: str, threads: int) -> float:
-    """Control steps/s of bare batched mj_step doing exactly the generation's physics: every run
-    restarted from its initial pose and driven by its recorded wheel commands, all runs at once
-    in one batch on all `threads` (the batch never drains before the end); no scans, expert,
-    policy or writes."""
+def _bare_replay_control_steps_per_s(
+    dataset_dir: str, threads: int, simulator: Simulator | None = None
+) -> float:
+    """Control steps/s of bare batched stepping doing exactly the generation's physics on the
+    same backend: every run restarted from its initial pose and driven by its recorded wheel
+    commands, all runs at once in one batch on all `threads` (the batch never drains before the
+    end); no scans, expert, policy or writes."""
     from marxbot_mj.data.dataset import Dataset
-    from marxbot_mj.runner.mujoco_backend import MujocoBatchBackend
     from marxbot_mj.world.scene import build_model, build_static_model
 
     ds = Dataset.open(dataset_dir)
     station = ds.config["station"]
-    model = build_model(station, rangefinders=False)
-    backend = MujocoBatchBackend(model, build_static_model(station), ds.num_runs, threads)
+    model = build_model(station, rangefinders=False, substeps=ds.config.get("substeps", C.SUBSTEPS))
+    simulator = simulator or Simulator()
+    backend = simulator.single(model, build_static_model(station), ds.num_runs, threads)
     commands = ds.steps(keys=["applied_command"])["applied_command"].astype(np.float64)
     starts = np.concatenate([[0], ds.episode_ends[:-1]])
     lengths = ds.episode_ends - starts
@@ -155,37 +158,59 @@ def _bare_replay_control_steps_per_s(dataset_dir: str, threads: int) -> float:
     return float(lengths.sum()) / stepping
 
 
+def _generate_round(config, threads: int, simulator: Simulator) -> tuple[dict, float, dict]:
+    """One round: the dataset generated on `simulator`, then its bare replay on it."""
+    from marxbot_mj.data.dataset import Dataset
+    from marxbot_mj.runner.generate import generate
+
+    with tempfile.TemporaryDirectory() as out:
+        summary = generate(config, out, threads=threads, progress=False, simulator=simulator)
+        bare = _bare_replay_control_steps_per_s(out, threads, simulator)
+        simulation = Dataset.open(out).simulation
+    return summary, bare, simulation
+
+
 def bench_generate(
-    runs: int = 2000, threads: int = 0, repeat: int = 3, expert: str | None = None
+    runs: int = 2000,
+    threads: int = 0,
+    repeat: int = 3,
+    expert: str | None = None,
+    simulator: Simulator | None = None,
 ) -> dict[str, Any]:
-    """Task 1 dataset generation (expert, scans, dataset writing) vs bare batched physics, with
-    the default expert or `expert`.
+    """Task 1 dataset generation (expert, scans, dataset writing) vs bare batched physics on the
+    same backend, with the default expert or `expert`; on another backend than MuJoCo's, the
+    MuJoCo backend's generation of the same runs too, in the same round.
 
     Each of `repeat` rounds generates the dataset, then replays its commands through bare
-    `mj_step`; the ratio is taken per round, so both sides of one ratio see the same machine,
+    stepping; the ratio is taken per round, so both sides of one ratio see the same machine,
     and the median round is reported (this machine's speed drifts by 15 % within a minute).
+    Kernel compilation (Warp) happens while the runner is built, in the setup, which the
+    control steps/s leave out; `setup_seconds` reports it.
     """
     from marxbot_mj.episode.rules import EpisodeConfig
-    from marxbot_mj.runner.generate import GenerateConfig, generate
+    from marxbot_mj.runner.generate import GenerateConfig
 
     if repeat < 1:
         raise ValueError(f"repeat must be a positive integer, got {repeat}")
+    simulator = simulator or Simulator()
     episode = EpisodeConfig() if expert is None else EpisodeConfig(expert=expert)
     config = GenerateConfig(episode, runs=runs)
+    other = simulator != Simulator()  # then MuJoCo's generation beside it
     rounds = []
     for _ in range(repeat):
-        with tempfile.TemporaryDirectory() as out:
-            summary = generate(config, out, threads=threads, progress=False)
-            bare = _bare_replay_control_steps_per_s(out, threads)
-        rounds.append((summary["control_steps_per_s"] / bare, summary, bare))
+        summary, bare, simulation = _generate_round(config, threads, simulator)
+        mujoco = _generate_round(config, threads, Simulator())[0] if other else None
+        rounds.append((summary["control_steps_per_s"] / bare, summary, bare, mujoco))
         print(
             f"  round {len(rounds)}: {summary['control_steps_per_s']:,.0f} vs bare {bare:,.0f} "
             f"control steps/s -> {rounds[-1][0]:.3f} ({summary['wall_seconds']} s in all)"
+            + (f"; mujoco backend {mujoco['control_steps_per_s']:,.0f}" if other else "")
         )
-    ratio, summary, bare = sorted(rounds, key=lambda r: r[0])[(repeat - 1) // 2]
+    ratio, summary, bare, mujoco = sorted(rounds, key=lambda r: r[0])[(repeat - 1) // 2]
     ours = summary["control_steps_per_s"]
     result = {
         "machine": machine(),
+        "simulation": simulation,
         "runs": runs,
         "expert": episode.expert,
         "threads": threads or os.cpu_count(),
@@ -199,13 +224,23 @@ def bench_generate(
         "ratios": [round(r[0], 3) for r in rounds],
         "reached_fraction": summary["reached_fraction"],
     }
+    if mujoco is not None:
+        result["mujoco_backend_control_steps_per_s"] = mujoco["control_steps_per_s"]
+        result["ratio_to_mujoco_backend"] = round(ours / mujoco["control_steps_per_s"], 3)
     print(
         f"generate {runs} Task 1 runs ({episode.expert} expert, {result['samples']:,} samples) in "
-        f"{result['wall_seconds']} s ({result['setup_seconds']} s of setup) "
-        f"on {result['threads']} threads: {ours:,.0f} control steps/s "
-        f"({result['sim_seconds_per_wall_second']} simulated s per wall s)\n"
-        f"bare batched mj_step replaying the same runs' commands: {bare:,.0f} control steps/s "
-        f"-> ratio {ratio:.2f} (median of {repeat} rounds: {result['ratios']})"
+        f"{result['wall_seconds']} s ({result['setup_seconds']} s of setup) on the "
+        f"{simulator.backend} backend ({simulation['device']}, {result['threads']} threads): "
+        f"{ours:,.0f} control steps/s ({result['sim_seconds_per_wall_second']} simulated s per "
+        f"wall s)\nbare stepping on the same backend replaying the same runs' commands: "
+        f"{bare:,.0f} control steps/s -> ratio {ratio:.2f} (median of {repeat} rounds: "
+        f"{result['ratios']})"
+        + (
+            f"\nthe mujoco backend on the same runs: {mujoco['control_steps_per_s']:,.0f} "
+            f"control steps/s -> {result['ratio_to_mujoco_backend']:.3f} of it"
+            if mujoco
+            else ""
+        )
     )
     return result
 

@@ -37,6 +37,11 @@ CONFIGS = {
         "demo-circle", episode=Episode(station="poly", expert=OLD, **NEAR)
     ),
     "t1_policy": GenerateConfig(Episode(station="poly", expert=OLD, **NEAR), runs=30, seed=1),
+    # Today's defaults and Task 2's labeller, pinned on 2026-12-25 (before any speed-up of them)
+    "t1_poly_smooth": GenerateConfig(Episode(station="poly"), runs=30, seed=3),
+    "t2_poly_replanning": GenerateConfig(
+        Episode(task="ring_goal", station="poly", expert="replanning"), runs=20, seed=3
+    ),
 }
 
 
@@ -91,6 +96,8 @@ def _generate(name: str, out: Path) -> dict[str, str]:
 )
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_datasets_are_bit_identical_to_the_recorded_ones(name, tmp_path):
+    if name not in _recorded_hashes():
+        pytest.skip(f"{name} was pinned on other machines only (python {__file__} --pin)")
     assert _generate(name, tmp_path) == _recorded_hashes()[name]
 
 
@@ -98,11 +105,16 @@ def pin() -> None:
     """Record this machine's hashes beside the others' (replacing its own): run it on a commit
     whose datasets are known to be right, e.g. one that `tools/fingerprint.py` showed equal to
     the commit before a change."""
+    import sys
     import tempfile
 
     with tempfile.TemporaryDirectory() as folder:
         hashes = {name: _generate(name, Path(folder) / name) for name in CONFIGS}
     here = _environment()
+    mine = _recorded_hashes() or {}
+    changed = sorted(k for k in mine if mine[k] != hashes.get(k))
+    if changed:  # pinning is for configs new here, or a machine new here, not for a change
+        sys.exit(f"refused: {changed} differ from the hashes pinned here; see tools/fingerprint.py")
     records = [r for r in RECORD["records"] if r["environment"] != here]
     RECORD["records"] = [*records, {"environment": here, "hashes": hashes}]
     PINNED.write_text(json.dumps(RECORD, indent=1) + "\n")

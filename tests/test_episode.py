@@ -37,6 +37,7 @@ def _env_runs(config: E.EpisodeConfig, seed: int, policy: str) -> list[dict]:
         station=config.station,
         seed=seed,
         max_steps=config.max_steps,
+        substeps=config.substeps,
         **config.perturbations.perturbed(),
     )
     out = []
@@ -63,7 +64,10 @@ def _env_runs(config: E.EpisodeConfig, seed: int, policy: str) -> list[dict]:
 
 
 def _runner_runs(config: E.EpisodeConfig, seed: int, policy: str) -> dict[int, tuple]:
-    initial, goals = draw_runs(config.task, "uniform", seed, RUNS, radius=config.start_radius)
+    initial, goals = draw_runs(
+        config.task, "uniform", seed, RUNS, radius=config.start_radius,
+        station_scale=config.station_scale,
+    )  # fmt: skip
     runner = BatchRunner(config, capacity=RUNS, threads=1)
     chosen = ScanPolicy() if policy == "scan" else None
     return {
@@ -73,12 +77,16 @@ def _runner_runs(config: E.EpisodeConfig, seed: int, policy: str) -> dict[int, t
 
 WORLDS = {
     "perfect": {},
+    "5 substeps": {"substeps": 5},  # other physics: the dm_env task steps it alike
     "wheel noise": {"wheel_noise": 0.05},
     "every perturbation": {"ray_dropout": 0.05, "sector_dropout": 0.3, "grazing_dropout": 0.5,
                            "colour_noise": 0.2, "station_brightness": 0.9, "scan_noise": 0.01,
                            "scan_noise_proportional": 0.01, "range_bias": 0.01,
                            "range_scale": 0.01, "mount_yaw": 0.03, "wheel_noise": 0.05,
                            "wheel_bias": 0.05, "lag_steps": 2, "start_radius": 1.5},
+    "station variants": {"station_scale": 1.1, "station_palette": "swapped", "distractors": 3},
+    "variants and noise": {"station_scale": 0.9, "station_palette": "random", "distractors": 2,
+                           "mount_yaw": 0.03, "colour_noise": 0.2, "lag_steps": 1},
 }  # fmt: skip
 
 

@@ -17,15 +17,16 @@ pytest.importorskip("mujoco_warp")
 
 from marxbot_mj.episode.rules import EpisodeConfig  # noqa: E402
 from marxbot_mj.episode.runs import draw_runs  # noqa: E402
-from marxbot_mj.runner.backend import backend_class  # noqa: E402
+from marxbot_mj.runner.backend import Simulator, backend_class  # noqa: E402
 from marxbot_mj.runner.batch import BatchRunner  # noqa: E402
 from marxbot_mj.runner.mujoco_backend import MujocoBatchBackend  # noqa: E402
 from marxbot_mj.runner.rollout import Rollout  # noqa: E402
-from marxbot_mj.runner.warp_backend import WarpBackend, WarpBatchRunner  # noqa: E402
+from marxbot_mj.runner.warp_backend import WarpBackend  # noqa: E402
 from marxbot_mj.world import constants as C  # noqa: E402
 from marxbot_mj.world.scene import build_model, build_static_model  # noqa: E402
 
 DEVICE = "cpu"
+WARP = Simulator("warp", DEVICE)
 N, STEPS = 16, 50
 
 # float32 against float64: a position of ~2 m is held to 2.4e-7 m (one float32 ulp), and 500
@@ -139,9 +140,74 @@ def test_closed_loop_verdicts_agree(scene):
     runs = 128  # ~40 s on the CPU device (it steps all worlds at once: 32 take nearly as long)
     initial, goals = draw_runs(config.task, "uniform", 8, runs)
     cpu = {r: res for r, _, res in BatchRunner(config, runs, threads=1).run(initial, goals)}
-    warp = {r: res for r, _, res in WarpBatchRunner(config, runs, DEVICE).run(initial, goals)}
+    runner = BatchRunner(config, runs, simulator=WARP)
+    assert len(runner.lanes) == 1 and runner.record()["device"] == DEVICE
+    warp = {r: res for r, _, res in runner.run(initial, goals)}
     assert sorted(warp) == list(range(runs))
     assert [warp[r]["reached"] for r in range(runs)] == [cpu[r]["reached"] for r in range(runs)]
     assert sum(cpu[r]["reached"] for r in range(runs)) > runs // 2  # the comparison has teeth
     lengths = np.array([[cpu[r]["length"], warp[r]["length"]] for r in range(runs)])
     assert np.max(np.abs(lengths[:, 0] - lengths[:, 1])) <= 2  # measured: 0
+
+
+@pytest.mark.slow
+def test_generate_on_warp_records_it_and_never_resumes_on_another_backend(tmp_path):
+    """`generate(..., simulator=warp)`: the dataset says which backend and device made it (and
+    the packages' versions), its runs end as the MuJoCo backend's do, and neither backend
+    resumes the other's dataset."""
+    from marxbot_mj.data.dataset import Dataset, DatasetError
+    from marxbot_mj.episode.runs import GenerateConfig
+    from marxbot_mj.runner.generate import generate
+
+    config = GenerateConfig(EpisodeConfig(station="poly"), runs=12, seed=3)
+    generate(config, tmp_path / "warp", threads=1, simulator=WARP, progress=False)
+    generate(config, tmp_path / "mujoco", threads=1, progress=False)
+    warp, mujoco = Dataset.open(tmp_path / "warp"), Dataset.open(tmp_path / "mujoco")
+    assert warp.simulation["backend"] == "warp" and warp.simulation["device"] == DEVICE
+    assert {"mujoco-warp", "warp-lang"} <= set(warp.simulation)
+    assert mujoco.simulation == {"backend": "mujoco", "device": "cpu"}
+    assert warp.identity != mujoco.identity  # other bits: never taken for the same runs
+    assert list(warp.runs["reached"]) == list(mujoco.runs["reached"])
+    np.testing.assert_allclose(warp.runs["final_pose"], mujoco.runs["final_pose"], atol=1e-4)
+    with pytest.raises(DatasetError, match="simulated on the warp backend"):
+        generate(config, tmp_path / "warp", threads=1, progress=False)
+    with pytest.raises(DatasetError, match="simulated on the mujoco backend"):
+        generate(config, tmp_path / "mujoco", threads=1, simulator=WARP, progress=False)
+
+
+@pytest.mark.slow
+def test_a_released_controller_drives_alike_on_both_backends(tmp_path):
+    """Closed loop through `evaluate` (the network on the CPU beside Warp's CPU device): the
+    same verdicts run by run, final poses within a millimetre, and metrics.json names the
+    backend."""
+    from marxbot_mj.data.dataset import Dataset
+    from training.stages.config import EvaluateConfig
+    from training.stages.evaluate import evaluate
+
+    config = EvaluateConfig(runs=24, seed=31, demos=False, figures=False, rerun=False)
+    warp = evaluate("models/task1-poly", tmp_path / "warp", config, threads=1, simulator=WARP)
+    mujoco = evaluate("models/task1-poly", tmp_path / "mujoco", config, threads=1)
+    assert warp["simulation"]["backend"] == "warp" and mujoco["simulation"]["backend"] == "mujoco"
+    a, b = (Dataset.open(tmp_path / w / "learned") for w in ("warp", "mujoco"))
+    assert list(a.runs["reached"]) == list(b.runs["reached"])
+    assert a.runs["reached"].mean() > 0.5  # the comparison has teeth
+    np.testing.assert_allclose(a.runs["final_pose"][:, :2], b.runs["final_pose"][:, :2], atol=1e-3)
+
+
+@pytest.mark.slow
+def test_the_vector_env_steps_alike_on_warp():
+    """`DockingVectorEnv(backend="warp")`: the same observations as on MuJoCo's backend, to
+    float32 tolerance, over a few steps of the same actions."""
+    from marxbot_mj.gym.vector import DockingVectorEnv
+
+    envs = [
+        DockingVectorEnv(4, station="poly", threads=1, **kw)
+        for kw in ({}, {"backend": "warp", "device": DEVICE})
+    ]
+    obs = [env.reset(seed=5)[0] for env in envs]
+    action = np.tile([[0.1, 0.05]], (4, 1)).astype(np.float32)
+    for _ in range(10):
+        obs = [env.step(action)[0] for env in envs]
+    mj, wp_ = obs
+    close = np.abs(wp_["scan_distance"] - mj["scan_distance"]) < 1e-3
+    assert close.mean() > 1 - GRAZING_FRACTION

@@ -12,20 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
-
-
-def _cpu() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown"
 
 
 def _median(fn, repeat: int) -> float:
@@ -44,6 +35,7 @@ def main() -> int:
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
     from marxbot_mj.data.dataset import Dataset
+    from marxbot_mj.data.provenance import provenance
     from marxbot_mj.episode.runs import GenerateConfig
     from marxbot_mj.runner.generate import generate
 
@@ -54,13 +46,9 @@ def main() -> int:
         verified = _median(lambda: Dataset.open(folder), args.repeat)
         read = _median(lambda: Dataset.open(folder, verify=False).steps(), args.repeat)
         steps = Dataset.open(folder).num_steps
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()  # fmt: skip
     record = {
+        **provenance(),  # the command as typed, below, since this is no marxbot-mj command
         "command": " ".join(["python tools/verify_cost.py", *sys.argv[1:]]),
-        "commit": commit,
-        "cpu": _cpu(),
-        "date": time.strftime("%Y-%m-%d"),
         "runs": args.runs,
         "steps": steps,
         "open_layout_only_s": layout,

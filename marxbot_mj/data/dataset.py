@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -135,6 +135,17 @@ def _open_group(store: Path, mode: str) -> zarr.Group:
     return open_group(store, mode, LAYOUT)
 
 
+# What a dataset made before backends were recorded was simulated on (`runner.backend`).
+UNRECORDED_SIMULATION = {"backend": "mujoco", "device": "cpu"}
+
+
+def same_simulation(stored: Mapping[str, Any] | None, asked: Mapping[str, Any]) -> bool:
+    """Whether runs recorded as `stored` (None: before backends were recorded) and `asked` come
+    from the same backend on the same device, so that they may share a dataset."""
+    stored = stored or UNRECORDED_SIMULATION
+    return all(stored.get(k) == asked.get(k) for k in ("backend", "device"))
+
+
 @dataclass
 class Dataset:
     """Read access to a dataset folder. Step arrays are read lazily, per-run arrays at once.
@@ -189,6 +200,11 @@ class Dataset:
         return dict(self.group.attrs["config"])
 
     @property
+    def simulation(self) -> dict[str, Any]:
+        """The backend and device its runs were simulated on (`runner.backend.Simulator`)."""
+        return dict(self.group.attrs.get("simulation") or UNRECORDED_SIMULATION)
+
+    @property
     def complete(self) -> bool:
         return bool(self.group.attrs.get("complete", False))
 
@@ -203,7 +219,10 @@ class Dataset:
     @property
     def identity(self) -> str:
         """Names the content: the model hash, config and run count."""
-        text = _canonical([self.attrs.get("model_hash"), self.config, self.num_runs])
+        named = [self.attrs.get("model_hash"), self.config, self.num_runs]
+        if not same_simulation(self.simulation, UNRECORDED_SIMULATION):  # as before, on MuJoCo
+            named.append(self.simulation)
+        text = _canonical(named)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def run_bounds(self, run: int) -> tuple[int, int]:

@@ -45,5 +45,13 @@ def provenance() -> dict[str, str]:
 
 
 def command_line() -> str:
-    """The command that is writing, as a user would type it."""
-    return shlex.join(["marxbot-mj", *sys.argv[1:]]) if sys.argv[1:] else shlex.join(sys.argv)
+    """The command that is writing, as a user would type it: `marxbot-mj ...` for the CLI
+    (its script or `python -m marxbot_cli`), `python tools/x.py ...` for a script."""
+    program = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path("python")
+    if program.name in ("marxbot-mj", "__main__.py") or not program.suffix == ".py":
+        return shlex.join(["marxbot-mj", *sys.argv[1:]])
+    try:
+        program = program.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        pass
+    return shlex.join(["python", str(program), *sys.argv[1:]])

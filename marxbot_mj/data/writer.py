@@ -40,10 +40,12 @@ from marxbot_mj.data.dataset import (
     LAYOUT,
     OWN_FILES,
     STORE_NAME,
+    UNRECORDED_SIMULATION,
     VERSION,
     _canonical,
     _open_group,
     _store_path,
+    same_simulation,
 )
 from marxbot_mj.data.output import OutputKind, claim
 
@@ -168,6 +170,15 @@ class DatasetWriter:
                     f"{self.folder} holds a dataset made with another {kind} ({what}); "
                     "pass --overwrite to replace it or choose another --out"
                 )
+        stored = group.attrs.get("simulation") or UNRECORDED_SIMULATION
+        asked = attrs.get("simulation") or UNRECORDED_SIMULATION
+        if not same_simulation(stored, asked):
+            raise DatasetError(
+                f"{self.folder} holds runs simulated on the {stored['backend']} backend "
+                f"({stored.get('device')}); asked: {asked['backend']} ({asked.get('device')}). "
+                "Runs of two backends never share a dataset: use the same --backend and "
+                "--backend-device, or choose another --out (--overwrite replaces it)"
+            )
         problems = layout_problems(self._store, group, record, LAYOUT).problems
         # Resumed runs go beside the committed ones: those are read against their checksums.
         problems = problems or content_problems(self._store, group, record, list(ARRAYS))

@@ -23,9 +23,11 @@ from dm_env import specs
 
 from marxbot_mj.episode import rules as E
 from marxbot_mj.episode import tasks
+from marxbot_mj.episode import variants as V
 from marxbot_mj.episode.runs import check_goal, draw_run
 from marxbot_mj.expert.law import Expert
 from marxbot_mj.world import constants as C
+from marxbot_mj.world import variants as W
 from marxbot_mj.world.geometry import goal_reached, pose_errors
 from marxbot_mj.world.physics import Physics
 from marxbot_mj.world.scanner import sees_station
@@ -71,10 +73,14 @@ class DockingTask(base.Task):
         self.episode += 1
         initial, self.goal = draw_run(
             self.config.task, "uniform", self.seed, self.episode, self._fixed_goal,
-            self.config.start_radius,
+            self.config.start_radius, self.config.station_scale,
         )  # fmt: skip
         physics.set_robot_pose(*initial)
-        self._noises = [E.run_noise(self.config, self.seed, self.episode)]
+        self._noises = [E.run_noise(self.config, self.seed, self.episode, initial, self.goal)]
+        if self.config.distractors:
+            ids = W.mocap_ids(physics.model.ptr, self.config.distractors)
+            layout = self._noises[0].layout
+            physics.place_mocap(*V.mocap_poses(layout, ids, physics.model.ptr.nmocap))
         self._queue = E.command_queue(self.config, 1)
         self._t = np.zeros(1, dtype=np.int64)
         self._first_reached = np.full(1, -1, dtype=np.int64)
@@ -91,11 +97,18 @@ class DockingTask(base.Task):
         it had run every step (the batched runner's labels, to the bit)."""
         pose = physics.robot_pose()[None]
         distance, colour = physics.scan(self.config.colour_range, self._noises[0].mount_yaw)
-        seen = E.perturb_scans(distance[None], colour[None], self.config, _ONE, self._noises)
+        distance, colour = distance[None], colour[None]
+        if self.config.distractors or self._noises[0].palette is not None:
+            scanned_from = pose.copy()
+            scanned_from[0, 2] += self._noises[0].mount_yaw
+            shown = E.see_variants(distance, colour, scanned_from, _ONE, self.config, self._noises)
+        else:
+            shown = distance, colour
+        seen = E.perturb_scans(*shown, self.config, _ONE, self._noises)
         self._scan = seen[0][0], seen[1][0]
         reached = goal_reached(*pose_errors(pose, self.goal[None]))
         E.note_goal(self._first_reached, self._t, reached, _ALL)
-        self._unlabelled.append((pose, self.goal[None], sees_station(colour[None])))
+        self._unlabelled.append((pose, self.goal[None], sees_station(colour)))
 
     def _catch_up_expert(self) -> np.ndarray:
         """The expert's label of the current state, after feeding it every state not yet fed
@@ -204,7 +217,7 @@ def load(
     return control.Environment(
         # The batched runner's model: the scan is cast once a control step (`Physics.scan`),
         # so the 180 rangefinder sensors would only cost every substep.
-        Physics.load(station, rangefinders=False),
+        Physics.load(station, rangefinders=False, substeps=config.substeps, variant=config.variant),
         DockingTask(config, seed, goal),
         time_limit=float("inf"),  # the episode's own rule ends it (episode.episode_done)
         control_timestep=C.CONTROL_TIMESTEP,

@@ -14,6 +14,10 @@ sides:
 * the motors (`perturb_command`): a per-run left/right gain bias, per-step multiplicative noise
   and commands applied some control steps late.
 
+The world's variants are options here too (`station_scale`, `station_palette`, `distractors`),
+played by `variants.py`: the scale is compiled into the model, the palette and distractors are
+drawn per run.
+
 A ray that returns nothing reads as the scanner's no-hit: the range limit and grey. The expert
 is omniscient and is not perturbed: it plans on the true poses (and, to search, on the clean
 scan), so its labels stay correct under every perturbation.
@@ -27,11 +31,13 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from marxbot_mj.world import constants as C
+from marxbot_mj.world import variants
 from marxbot_mj.world.scanner import MISS
 
 GRAZING = math.radians(75)  # incidence beyond which a grazing ray may return nothing (ours)
 SECTOR_RAYS = 10  # rays (20 degrees) a sector dropout blanks (ours)
 GROUP = "perturbations"  # their section of a command's --help
+PALETTES = (*variants.PALETTES, "random")  # random: one of the others drawn per run
 
 
 def _level(help_text: str, what: str, below: float = 1.0, **more) -> dict:
@@ -116,6 +122,27 @@ class Perturbations:
                   "from (the paper's 1.8)", "above": 0, "high": 3.5, "what": "a distance (m)",
                   "group": GROUP},
     )  # fmt: skip
+    station_scale: float = field(
+        default=1.0,
+        metadata={"help": "the station scaled about its origin by this factor (one compiled "
+                  "model per value; the Task 1 goal moves with it)", "low": variants.SCALES[0],
+                  "high": variants.SCALES[1], "group": GROUP,
+                  "what": "a factor (the experts plan round the reference station, safe so far)"},
+    )  # fmt: skip
+    station_palette: str = field(
+        default="reference",
+        metadata={"help": "the station's parts repainted per run: darker, lighter, swapped "
+                  "parts (a one-colour station: its channels), or one of them drawn per run "
+                  "(random)", "choices": PALETTES, "what": "palette", "group": GROUP},
+    )  # fmt: skip
+    distractors: int = field(
+        default=0,
+        metadata={"help": "objects placed per run off the expert's way (a crate, a bin or a "
+                  "station-coloured piece, drawn per run) that the scanner sees and the robot "
+                  "can hit", "low": 0, "high": variants.MAX_DISTRACTORS,
+                  "what": f"a number of objects in [0, {variants.MAX_DISTRACTORS}]",
+                  "group": GROUP},
+    )  # fmt: skip
 
     def perturbed(self) -> dict[str, float]:
         """The options that differ from a perfect world (what datasets and metrics record)."""
@@ -132,7 +159,8 @@ PERTURBATION_FIELDS = tuple(f.name for f in fields(Perturbations))
 ALWAYS_RECORDED = ("wheel_noise", "scan_noise")
 _STREAMS = {  # each perturbation's stream of (seed, run, k); 1 and 2 as before they had a module
     "wheel_noise": 1, "scan_noise": 2, "ray_dropout": 3, "colour_noise": 4, "wheel_bias": 5,
-    "range": 6, "mount_yaw": 7, "sector_dropout": 8, "grazing_dropout": 9,
+    "range": 6, "mount_yaw": 7, "sector_dropout": 8, "grazing_dropout": 9, "distractors": 10,
+    "station_palette": 11,
 }  # fmt: skip
 
 
@@ -145,6 +173,9 @@ class RunNoise:
 
     def __init__(self, p: Perturbations, seed: int, run: int):
         on = p.perturbed()
+        # The station's part colours and the distractors of the run (`variants`), if any.
+        self.palette: np.ndarray | None = None
+        self.layout = None
         self.rng = {
             name: stream(seed, run, name)
             for name in ("wheel_noise", "scan_noise", "ray_dropout", "colour_noise",

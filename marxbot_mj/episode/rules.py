@@ -4,6 +4,8 @@ The dm_env task (`tasks.py`, a batch of one) and the batched runner (`runner.py`
 episodes by these functions, so the two cannot disagree (tested step for step):
 
 * `apply_command` — validate, clip to +-0.30 m/s, delay (lag), the run's wheel gains and noise;
+* `see_variants` — the run's station palette and distractors on the station's scan
+  (`variants.py`);
 * `perturb_scans` — the run's scanner perturbations (`perturbations.py`);
 * `note_goal` and `episode_done` — goal progress and the end of a run;
 * `reward`.
@@ -25,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from marxbot_mj.episode import tasks
+from marxbot_mj.episode import variants as V
 from marxbot_mj.episode.perturbations import (
     ALWAYS_RECORDED,
     PERTURBATION_FIELDS,
@@ -106,6 +109,13 @@ class EpisodeConfig(Perturbations):
         },
     )
 
+    substeps: int = field(
+        default=C.SUBSTEPS,
+        metadata={"help": "physics steps per 0.1 s control step (the timestep is 0.1 s over "
+                  "it); every published figure is at the default (docs/SUBSTEPS.md)",
+                  "low": 1, "what": "a positive integer"},
+    )  # fmt: skip
+
     def __post_init__(self) -> None:
         validate(self)
 
@@ -125,7 +135,14 @@ class EpisodeConfig(Perturbations):
         order = ("task", "station", "max_steps", "steps_after_goal", *ALWAYS_RECORDED,
                  "colour_range", "expert")  # fmt: skip
         recorded = {k: values[k] for k in order}
+        if self.substeps != C.SUBSTEPS:  # recorded only where it is not what records always had
+            recorded["substeps"] = self.substeps
         return {**recorded, **{k: v for k, v in self.perturbed().items() if k not in recorded}}
+
+    @property
+    def variant(self) -> V.W.Variant:
+        """What its model is compiled from besides the station: the scale, the distractors."""
+        return V.variant(self)
 
     @property
     def perturbations(self) -> Perturbations:
@@ -135,9 +152,33 @@ class EpisodeConfig(Perturbations):
 # --- per-run random streams: the same for a run whichever way it is played --------------------
 
 
-def run_noise(config: EpisodeConfig, seed: int, run: int) -> RunNoise:
-    """The run's perturbation generators and per-run draws (`perturbations.RunNoise`)."""
-    return RunNoise(config, seed, run)
+def run_noise(
+    config: EpisodeConfig,
+    seed: int,
+    run: int,
+    start: np.ndarray | None = None,
+    goal: np.ndarray | None = None,
+) -> RunNoise:
+    """The run's perturbation generators and per-run draws (`perturbations.RunNoise`), with its
+    palette and, given its start and goal, its distractors (`variants`)."""
+    noise = RunNoise(config, seed, run)
+    noise.palette = V.run_palette(config.station, config.station_palette, seed, run)
+    if start is not None and config.distractors:
+        noise.layout = V.place(config, seed, run, start, goal, noise.palette)
+    return noise
+
+
+def see_variants(
+    distance: np.ndarray,
+    colour: np.ndarray,
+    poses: np.ndarray,
+    rows: np.ndarray,
+    config: EpisodeConfig,
+    noises: list[RunNoise | None],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Scans of the station alone from `poses` as the rows' worlds show them: the station
+    repainted by each run's palette, its distractors merged in (`variants.see`)."""
+    return V.see(distance, colour, poses, rows, config, noises)
 
 
 # --- the rules, batched over N runs ------------------------------------------------------------
@@ -162,8 +203,9 @@ def apply_command(
             f"{what} must be wheel speeds of shape ({n}, 2) (left, right in m/s for each of "
             f"{n} runs), got shape {command.shape}"
         )
-    bad = [i for i in rows if not np.all(np.isfinite(command[i]))]
-    if bad:
+    rows_at = np.asarray(rows, dtype=np.int64)
+    bad = rows_at[~np.isfinite(command[rows_at]).all(axis=1)]  # one pass, not one per row
+    if len(bad):
         raise ValueError(
             f"{what} must be finite wheel speeds (left, right in m/s): run slot {bad[0]} gave "
             f"{command[bad[0]].tolist()}"
@@ -253,6 +295,7 @@ __all__ = [
     "EpisodeConfig",
     "expert_config",
     "run_noise",
+    "see_variants",
     "apply_command",
     "command_queue",
     "perturb_scans",

@@ -49,39 +49,55 @@ def sample_goal(task: str, random: np.random.RandomState) -> np.ndarray:
     return tasks.get(task).sample_goal(random)
 
 
+def clearance(xy: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """m from `xy` to the station and, if it is scaled, to the scaled one too (the nearer): a
+    start clear of both is a start of the reference station's runs that also clears the
+    variant's."""
+    distance = station_distance(xy)
+    if scale == 1:
+        return distance
+    return np.minimum(distance, scale * station_distance(np.asarray(xy) / scale))
+
+
 def _clear_pose(
     goal: np.ndarray,
     random: np.random.RandomState,
     radius: float,
     heading: Callable[[np.random.RandomState], float],
+    scale: float = 1.0,
 ) -> np.ndarray:
     """(3,) pose uniform over the disc of `radius` round the goal, its heading drawn by
-    `heading`, clear of the station by 1 cm (drawn again until it is)."""
+    `heading`, clear of the station (scaled by `scale`) by 1 cm (drawn again until it is)."""
     while True:
         r = radius * math.sqrt(random.uniform())
         bearing = random.uniform(0.0, 2 * math.pi)
         xy = goal[:2] + r * np.array([math.cos(bearing), math.sin(bearing)])
         yaw = heading(random)
-        if station_distance(xy) >= C.ROBOT_RADIUS + C.STATION_CLEARANCE:
+        if clearance(xy, scale) >= C.ROBOT_RADIUS + C.STATION_CLEARANCE:
             return np.array([xy[0], xy[1], float(wrap_angle(yaw))])
 
 
 def sample_initial_pose(
-    goal: np.ndarray, random: np.random.RandomState, radius: float = C.INITIAL_RADIUS
+    goal: np.ndarray,
+    random: np.random.RandomState,
+    radius: float = C.INITIAL_RADIUS,
+    scale: float = 1.0,
 ) -> np.ndarray:
     """(3,) pose uniform over the disc of `radius` (the paper's 1.8 m) around the goal, heading
     uniform, clear of the station by 1 cm (the original did not reject overlaps; we do)."""
-    return _clear_pose(goal, random, radius, lambda r: r.uniform(0.0, 2 * math.pi))
+    return _clear_pose(goal, random, radius, lambda r: r.uniform(0.0, 2 * math.pi), scale)
 
 
-def sample_near_goal_pose(goal: np.ndarray, random: np.random.RandomState) -> np.ndarray:
+def sample_near_goal_pose(
+    goal: np.ndarray, random: np.random.RandomState, scale: float = 1.0
+) -> np.ndarray:
     """(3,) pose uniform over the C.NEAR_GOAL_START_RADIUS disc round the goal, heading within
     C.NEAR_GOAL_START_HEADING of the goal's, clear of the station by 1 cm."""
 
     def heading(r: np.random.RandomState) -> float:
         return goal[2] + r.uniform(-C.NEAR_GOAL_START_HEADING, C.NEAR_GOAL_START_HEADING)
 
-    return _clear_pose(goal, random, C.NEAR_GOAL_START_RADIUS, heading)
+    return _clear_pose(goal, random, C.NEAR_GOAL_START_RADIUS, heading, scale)
 
 
 def check_initial_poses(initial_poses: str, runs: int) -> None:
@@ -112,27 +128,37 @@ def draw_run(
     run: int,
     goal: Sequence[float] | None = None,
     radius: float = C.INITIAL_RADIUS,
+    station_scale: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The start pose and goal pose, (3,) each, of run `run` of a seed; `goal` (checked by
-    `check_goal`) in place of the drawn one; uniform starts within `radius` of the goal."""
+    `check_goal`) in place of the drawn one; uniform starts within `radius` of the goal, clear
+    of the station scaled by `station_scale` as well as of the reference one (and the drawn
+    goal that of the scaled station: `Task.scaled_goal`)."""
     random = np.random.RandomState(np.random.MT19937(run_seed(seed, run)))
-    goal = sample_goal(task, random) if goal is None else check_goal(task, goal)
-    if initial_poses == "uniform":
-        initial = sample_initial_pose(goal, random, radius)
-    elif initial_poses == "near-goal":
-        initial = sample_near_goal_pose(goal, random)
+    if goal is None:
+        goal = sample_goal(task, random)
+        if station_scale != 1:  # the task's goal at the scaled station (Task 1's moves with it)
+            goal = tasks.get(task).scaled_goal(goal, station_scale)
     else:
-        initial = demo_pose(goal, *DEMO_POSES[initial_poses][run])
+        goal = check_goal(task, goal)
+    if initial_poses == "uniform":
+        initial = sample_initial_pose(goal, random, radius, station_scale)
+    elif initial_poses == "near-goal":
+        initial = sample_near_goal_pose(goal, random, station_scale)
+    else:
+        initial = demo_pose(goal, *DEMO_POSES[initial_poses][run], station_scale)
     initial[2] = wrap_angle(initial[2])
     return initial, goal
 
 
-def demo_pose(goal: np.ndarray, r: float, bearing: float, heading: float) -> np.ndarray:
+def demo_pose(
+    goal: np.ndarray, r: float, bearing: float, heading: float, scale: float = 1.0
+) -> np.ndarray:
     """(3,) the demo start at `r`, `bearing` from `goal`. A start that would overlap the station
     (a Task 2 goal lies anywhere in the ring, so a start set relative to it can fall on the
     station) is moved out along its bearing, 1 cm at a time, until clear by 1 cm (ours)."""
     direction = np.array([math.cos(bearing), math.sin(bearing)])
-    while station_distance(goal[:2] + r * direction) < C.ROBOT_RADIUS + C.STATION_CLEARANCE - 1e-9:
+    while clearance(goal[:2] + r * direction, scale) < C.ROBOT_RADIUS + C.STATION_CLEARANCE - 1e-9:
         r += 0.01
     x, y = goal[:2] + r * direction
     return np.array([x, y, heading])
@@ -144,7 +170,7 @@ def check_run_set(config: GenerateConfig) -> None:
     episode = config.episode
     initial, goals = draw_runs(
         episode.task, config.initial_poses, config.seed, config.runs, config.goal,
-        episode.start_radius,
+        episode.start_radius, episode.station_scale,
     )  # fmt: skip
     check_poses(initial, name=f"{config.initial_poses} start")
 
@@ -156,11 +182,14 @@ def draw_runs(
     runs: int,
     goal: Sequence[float] | None = None,
     radius: float = C.INITIAL_RADIUS,
+    station_scale: float = 1.0,
 ) -> tuple[np.ndarray, ...]:
     """Start and goal poses (runs, 3) each of runs 0 .. runs - 1 (all aiming at `goal` if
-    given; uniform starts within `radius`)."""
+    given; uniform starts within `radius`, clear of the station scaled by `station_scale`)."""
     check_initial_poses(initial_poses, runs)
-    pairs = [draw_run(task, initial_poses, seed, i, goal, radius) for i in range(runs)]
+    pairs = [
+        draw_run(task, initial_poses, seed, i, goal, radius, station_scale) for i in range(runs)
+    ]
     return np.array([p[0] for p in pairs]).reshape(runs, 3), np.array(
         [p[1] for p in pairs]
     ).reshape(runs, 3)

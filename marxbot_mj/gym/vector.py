@@ -29,6 +29,7 @@ from gymnasium.vector.utils import batch_space
 from marxbot_mj.episode import rules as E
 from marxbot_mj.episode.runs import draw_run
 from marxbot_mj.gym import common
+from marxbot_mj.runner.backend import Simulator
 from marxbot_mj.runner.batch import BatchRunner
 
 _REFUSED = {
@@ -41,7 +42,8 @@ _REFUSED = {
 
 class DockingVectorEnv(VectorEnv):
     """`num_envs` robots on the docking task `task`, on `threads` simulation threads (0: all
-    cores); `options` are the other fields of `EpisodeConfig`, as for `DockingEnv`."""
+    cores) of the `backend` ('mujoco'; 'warp': MuJoCo Warp on `device`, docs/WARP.md);
+    `options` are the other fields of `EpisodeConfig`, as for `DockingEnv`."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
@@ -52,6 +54,8 @@ class DockingVectorEnv(VectorEnv):
         *,
         privileged: bool = False,
         threads: int = 0,
+        backend: str = "mujoco",
+        device: str | None = None,
         **options: Any,
     ):
         where = f"DockingVectorEnv({task!r})"
@@ -69,7 +73,8 @@ class DockingVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.metadata = dict(self.metadata)  # per instance, as make_vec's spec is
-        self._runner = BatchRunner(self.config, self.num_envs, threads)
+        simulator = Simulator(backend, device)
+        self._runner = BatchRunner(self.config, self.num_envs, threads, simulator)
         self._seeds: list[int | None] = [None] * self.num_envs
         self._episodes = np.zeros(self.num_envs, dtype=np.int64)
         self._autoreset = np.zeros(self.num_envs, bool)  # envs whose episode ended last step
@@ -166,7 +171,9 @@ class DockingVectorEnv(VectorEnv):
         seeds = [self._seeds[i] for i in envs]
         task, radius = self.config.task, self.config.start_radius
         pairs = [
-            draw_run(task, "uniform", s, int(k), radius=radius)
+            draw_run(
+                task, "uniform", s, int(k), radius=radius, station_scale=self.config.station_scale
+            )
             for s, k in zip(seeds, runs, strict=True)
         ]
         initial = np.array([p[0] for p in pairs]).reshape(len(envs), 3)

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from marxbot_mj.episode import rules as E
-from marxbot_mj.runner.mujoco_backend import MujocoBatchBackend, lane_layout
+from marxbot_mj.runner.backend import Simulator, record
 from marxbot_mj.runner.rollout import STEP_RECORD, BatchObservation, Policy, Rollout
 from marxbot_mj.world.geometry import pose_errors
 from marxbot_mj.world.scene import build_model, build_static_model
@@ -48,22 +48,34 @@ class StepResult:
 
 
 class BatchRunner:
-    """Plays runs of one episode config on `capacity` slots, split into lanes of
-    `MujocoBatchBackend` (see the module docstring); `threads` 0 means all cores."""
+    """Plays runs of one episode config on `capacity` slots, on the lanes of `simulator`'s
+    backend (MuJoCo's: two lanes of `MujocoBatchBackend`, see the module docstring; Warp's: one
+    lane of all slots); `threads` 0 means all cores."""
 
-    def __init__(self, config: E.EpisodeConfig, capacity: int, threads: int = 0):
+    def __init__(
+        self,
+        config: E.EpisodeConfig,
+        capacity: int,
+        threads: int = 0,
+        simulator: Simulator | None = None,
+    ):
         if threads < 0:
             raise ValueError(f"threads must be >= 0 (0 = all cores), got {threads}")
         self.config, self.capacity = config, capacity
-        self.model = build_model(config.station, rangefinders=False)
-        static = build_static_model(config.station)
-        self.lanes = [
-            MujocoBatchBackend(self.model, static, cap, nthread)
-            for cap, nthread in lane_layout(capacity, threads)
-        ]
+        self.simulator = simulator or Simulator()
+        variant = config.variant  # a station scale and distractors are compiled in
+        self.model = build_model(
+            config.station, rangefinders=False, substeps=config.substeps, variant=variant
+        )
+        static = build_static_model(config.station, variant=variant)
+        self.lanes = self.simulator.lanes(self.model, static, capacity, threads)
         self._rollouts: list[Rollout] | None = None
         self._observation: BatchObservation | None = None
         self._held = np.zeros(capacity, bool)  # slots whose ended run is kept (step(hold=True))
+
+    def record(self) -> dict[str, Any]:
+        """The backend and device these runs are simulated on, as datasets record them."""
+        return record(self.lanes, self.simulator)
 
     # --- continuous batching ---------------------------------------------------------------
 

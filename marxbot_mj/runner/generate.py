@@ -14,10 +14,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from marxbot_mj.data import pending as pending_runs
-from marxbot_mj.data.dataset import split_assignment
+from marxbot_mj.data.dataset import UNRECORDED_SIMULATION, split_assignment
 from marxbot_mj.data.writer import DatasetWriter
 from marxbot_mj.episode.runs import GenerateConfig, draw_run, draw_runs, run_ids, run_seed
 from marxbot_mj.resources import free_memory
+from marxbot_mj.runner.backend import Simulator
 from marxbot_mj.runner.batch import BatchRunner
 from marxbot_mj.runner.rollout import Policy
 from marxbot_mj.world.scene import model_hash
@@ -54,10 +55,12 @@ SLOTS = 1000  # runs simulated at once; the result does not depend on it (tested
 MIN_BLOCK_RUNS = 100  # completed runs written together, at least (each write costs ~0.1 s)
 
 
-def make_runner(config: GenerateConfig, threads: int, slots: int = SLOTS) -> BatchRunner:
+def make_runner(
+    config: GenerateConfig, threads: int, slots: int = SLOTS, simulator: Simulator | None = None
+) -> BatchRunner:
     if slots < 1:
         raise ValueError(f"slots must be a positive integer, got {slots}")
-    return BatchRunner(config.episode, min(slots, config.runs), threads)
+    return BatchRunner(config.episode, min(slots, config.runs), threads, simulator)
 
 
 def versions() -> dict[str, str]:
@@ -66,15 +69,20 @@ def versions() -> dict[str, str]:
 
 
 def dataset_attrs(
-    config: GenerateConfig, model: MjModel, policy_name: str = "expert"
+    config: GenerateConfig,
+    model: MjModel,
+    policy_name: str = "expert",
+    simulation: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The attributes a dataset of `config` is stored with (its config names it for resuming),
-    for the MuJoCo model `model` the runs are simulated in."""
+    for the MuJoCo model `model` the runs are simulated in, on the backend `simulation`
+    (`BatchRunner.record()`; None: the MuJoCo backend)."""
     return {
         "config": {**config.to_dict(), "policy": policy_name},
         "expert_parameters": config.episode.expert_parameters(),
         "versions": versions(),
         "model_hash": model_hash(model),
+        "simulation": simulation or dict(UNRECORDED_SIMULATION),
     }
 
 
@@ -89,11 +97,14 @@ def generate(
     policy_name: str = "expert",
     progress: bool = True,
     label: str | None = None,
+    simulator: Simulator | None = None,
 ) -> dict[str, Any]:
     """Write the dataset to `out` (resuming a partial one) and return the summary.
 
     `policy` None drives with the expert; otherwise `policy_name` (e.g. a checkpoint's path and
     hash) is stored in the config, so a folder is never resumed with another policy.
+    `simulator`: the backend and device (default: MuJoCo on the CPU), recorded in the dataset,
+    which is never resumed on another.
 
     Runs finish out of order; they are written in run order, so a dataset interrupted at any
     point holds a prefix of complete runs, and running again resumes after it.
@@ -105,12 +116,12 @@ def generate(
     episode = config.episode
     initial, goals = draw_runs(
         episode.task, config.initial_poses, config.seed, config.runs, config.goal,
-        episode.start_radius,
+        episode.start_radius, episode.station_scale,
     )  # fmt: skip
     splits = split_assignment(config.runs, config.seed)
     run_state = run_ids(config.seed, config.runs)
-    runner = make_runner(config, threads, slots)
-    attrs = dataset_attrs(config, runner.model, policy_name)
+    runner = make_runner(config, threads, slots, simulator)
+    attrs = dataset_attrs(config, runner.model, policy_name, runner.record())
     writer = DatasetWriter(out, attrs, overwrite=overwrite)
     done = writer.completed_runs
     saved_dir, digest = Path(out) / pending_runs.FOLDER, pending_runs.config_digest(attrs)
@@ -259,6 +270,7 @@ def simulate_range(
     threads: int = 0,
     slots: int = SLOTS,
     policy: Policy | None = None,
+    simulator: Simulator | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], MjModel]:
     """Runs `start` .. `stop - 1` of `config` simulated on their own, as one block for
     `DatasetWriter.append` (step arrays, run arrays with `length`), and the model they ran in.
@@ -275,13 +287,19 @@ def simulate_range(
     order = range(start, stop)
     poses = [
         draw_run(
-            episode.task, config.initial_poses, config.seed, i, config.goal, episode.start_radius
-        )
+            episode.task,
+            config.initial_poses,
+            config.seed,
+            i,
+            config.goal,
+            episode.start_radius,
+            episode.station_scale,
+        )  # fmt: skip
         for i in order
     ]
     initial = np.array([p[0] for p in poses]).reshape(-1, 3)
     goals = np.array([p[1] for p in poses]).reshape(-1, 3)
-    runner = BatchRunner(episode, min(slots, stop - start), threads)
+    runner = BatchRunner(episode, min(slots, stop - start), threads, simulator)
     done: dict[int, tuple[dict, dict]] = {}
     runs_left = runner.run(initial, goals, policy, seed=config.seed, run_ids=np.arange(start, stop))
     try:

@@ -41,6 +41,37 @@ class MujocoBatchBackend:
         self.qvel = self.batch.bind("qvel")
         self.ctrl = self.batch.bind("ctrl")
         self.sensordata = self.batch.bind("sensordata")
+        if m.nmocap:  # distractors (`world.variants`), placed per run
+            self.mocap_pos = self.batch.bind("mocap_pos")
+            self.mocap_quat = self.batch.bind("mocap_quat")
+
+    @classmethod
+    def lanes(
+        cls,
+        model: mujoco.MjModel,
+        static_model: mujoco.MjModel,
+        capacity: int,
+        threads: int,
+        device: str | None = None,
+    ) -> list[MujocoBatchBackend]:
+        """Two lanes sharing the threads (`lane_layout`): one lane's Python runs while the
+        other's MuJoCo, which releases the GIL, steps."""
+        return [cls(model, static_model, c, n) for c, n in lane_layout(capacity, threads)]
+
+    @classmethod
+    def single(
+        cls,
+        model: mujoco.MjModel,
+        static_model: mujoco.MjModel,
+        capacity: int,
+        threads: int,
+        device: str | None = None,
+    ) -> MujocoBatchBackend:
+        """All `capacity` simulations in one batch on all `threads` (0: all cores)."""
+        return cls(model, static_model, capacity, threads)
+
+    def describe(self) -> dict[str, str]:
+        return {"device": "cpu"}
 
     def reset(self, rows: np.ndarray, poses: np.ndarray) -> None:
         """Reset whole MjData rows (warm starts included, so a run never depends on its row)
@@ -55,6 +86,11 @@ class MujocoBatchBackend:
         )
         self.qvel[rows] = 0.0
         self.ctrl[rows] = 0.0
+        self.batch.forward(rows)
+
+    def place(self, rows: np.ndarray, positions: np.ndarray, quaternions: np.ndarray) -> None:
+        """Put the mocap bodies of `rows` at (K, nmocap, 3) and (K, nmocap, 4), after `reset`."""
+        self.mocap_pos[rows], self.mocap_quat[rows] = positions, quaternions
         self.batch.forward(rows)
 
     def step(self, rows: np.ndarray, commands: np.ndarray) -> None:

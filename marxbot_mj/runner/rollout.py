@@ -10,10 +10,12 @@ from typing import Any, Protocol
 import numpy as np
 
 from marxbot_mj.episode import rules as E
+from marxbot_mj.episode import variants as V
 from marxbot_mj.expert.config import ExpertConfig
 from marxbot_mj.expert.law import Expert
 from marxbot_mj.runner.backend import SimulationBackend
 from marxbot_mj.world import constants as C
+from marxbot_mj.world import variants as W
 from marxbot_mj.world.geometry import goal_reached, pose_errors
 from marxbot_mj.world.scanner import sees_station
 
@@ -91,6 +93,7 @@ class Rollout:
         self.distance = np.zeros((n, C.SCAN_RAYS), np.float32)
         self.colour = np.zeros((n, C.SCAN_RAYS, 3), np.uint8)
         self.step_values: dict[str, np.ndarray] = {}
+        self._mocap = _check_variant(backend, config)
 
     def start(
         self,
@@ -104,12 +107,16 @@ class Rollout:
         seeds = np.broadcast_to(np.asarray(seeds), np.shape(runs))
         self.run_of[slots], self.t[slots], self.first_reached[slots] = runs, 0, -1
         self.goals[slots], self.contact[slots] = goals, False
-        for slot, run, seed in zip(slots, runs, seeds, strict=True):
-            self.noises[slot] = E.run_noise(self.config, int(seed), int(run))
+        for k, (slot, run, seed) in enumerate(zip(slots, runs, seeds, strict=True)):
+            self.noises[slot] = E.run_noise(self.config, int(seed), int(run), initial[k], goals[k])
         if self.queue is not None:
             self.queue.reset(slots)
         self.expert.reset_slots(slots)
         self.backend.reset(slots, initial)
+        if self._mocap is not None:
+            nmocap = self.backend.model.nmocap
+            poses = [V.mocap_poses(self.noises[s].layout, self._mocap, nmocap) for s in slots]
+            self.backend.place(slots, *(np.stack(p) for p in zip(*poses, strict=True)))
 
     @property
     def active(self) -> np.ndarray:
@@ -129,8 +136,12 @@ class Rollout:
             distance, colour = self.distance, self.colour
             distance[rows], colour[rows] = self.backend.scan(rows, scanned_from[rows], colour_range)
         self.distance, self.colour = distance, colour
-        # The expert knows the true poses and searches on the clean scan: its labels stay right.
+        # The expert knows the true poses and searches on the clean scan (the station's alone:
+        # no palette, no distractors): its labels stay right.
         sees = sees_station(colour)
+        distance, colour = E.see_variants(
+            distance, colour, scanned_from, rows, self.config, self.noises
+        )
         distance, colour = E.perturb_scans(distance, colour, self.config, rows, self.noises)
         pos_err, head_err = pose_errors(poses, self.goals)
         reached = goal_reached(pos_err, head_err)
@@ -175,3 +186,23 @@ class Rollout:
             "reached": bool(self.first_reached[slot] >= 0),
             "final_pose": final_pose.copy(),
         }
+
+
+def _check_variant(backend: SimulationBackend, config: E.EpisodeConfig) -> np.ndarray | None:
+    """The distractors' mocap ids in the backend's model (None without them); a model or a
+    backend that cannot play the episode's station variant gets a ValueError saying why."""
+    model = getattr(backend, "model", None)
+    if model is not None and W.scale_of(model) != config.station_scale:
+        raise ValueError(
+            f"the backend's model has the station at scale {W.scale_of(model)}, the episode "
+            f"{config.station_scale}: build it with scene.build_model(config.station, ..., "
+            "variant=config.variant)"
+        )
+    if not config.distractors:
+        return None
+    if not hasattr(backend, "place"):
+        raise ValueError(
+            f"the {type(backend).__name__} cannot place distractors per run (it has no "
+            "mocap placement): play episodes with distractors on the mujoco backend"
+        )
+    return W.mocap_ids(model, config.distractors)

@@ -160,7 +160,11 @@ def generate_on_ray(
     out = Path(out)
     check_resources(config.runs, out.absolute())
     # The driver's own model and versions: every shard's must match them.
-    attrs = dataset_attrs(config, build_model(config.episode.station, rangefinders=False))
+    episode = config.episode
+    model = build_model(
+        episode.station, rangefinders=False, substeps=episode.substeps, variant=episode.variant
+    )
+    attrs = dataset_attrs(config, model)  # the shards run on the MuJoCo backend
     writer = DatasetWriter(out, attrs, overwrite=overwrite)
     done = writer.completed_runs
     with cluster(address) as ray:

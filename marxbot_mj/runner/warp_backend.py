@@ -21,12 +21,15 @@ import numpy as np
 import warp as wp
 from mujoco_warp._src.types import vec6  # the type of `rays`' geomgroup (not re-exported)
 
-from marxbot_mj.episode import rules as E
-from marxbot_mj.runner.batch import BatchRunner
 from marxbot_mj.world import constants as C
 from marxbot_mj.world.geometry import yaw_from_quat
 from marxbot_mj.world.scanner import geom_colours, ray_directions, scan_from_hits
-from marxbot_mj.world.scene import build_static_model, resting_height
+from marxbot_mj.world.scene import resting_height
+
+# Warp's banner and its line per kernel module loaded would drown the progress bars.
+wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
+
 
 # Per-world state that a step changes and the next step reads, with the contact sensor's
 # reading: what a world left out of `step(rows, ...)` gets back after the (all-world) step.
@@ -55,6 +58,11 @@ class WarpBackend:
         deterministic: bool = False,
     ):
         self.model, self.capacity = model, capacity
+        if model.nmocap:  # distractors' bodies are placed per run (world/variants.py)
+            raise ValueError(
+                "the warp backend cannot place distractors per run: play episodes with "
+                "--distractors on the mujoco backend (docs/ROBUSTNESS.md)"
+            )
         self.device = wp.get_device(device)
         m = model
         root = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, C.ROOT_JOINT)
@@ -97,6 +105,38 @@ class WarpBackend:
         self._directions[:, :, 2] = 1.0
 
     # --- the interface ---------------------------------------------------------------------
+
+    @classmethod
+    def lanes(
+        cls,
+        model: mujoco.MjModel,
+        static_model: mujoco.MjModel,
+        capacity: int,
+        threads: int,
+        device: str | None = None,
+    ) -> list[WarpBackend]:
+        """One lane of all `capacity` worlds (Warp batches them itself; `threads` unused), its
+        kernels compiled or loaded here, so that a runner's first step is not the one to wait."""
+        return [cls.single(model, static_model, capacity, threads, device)]
+
+    @classmethod
+    def single(
+        cls,
+        model: mujoco.MjModel,
+        static_model: mujoco.MjModel,
+        capacity: int,
+        threads: int,
+        device: str | None = None,
+    ) -> WarpBackend:
+        """All `capacity` simulations in one backend, warmed up (`warm_up`)."""
+        backend = cls(model, static_model, capacity, device)
+        backend.warm_up()
+        return backend
+
+    def describe(self) -> dict[str, str]:
+        """The device by its alias ('cpu', 'cuda:0') and, where it is a GPU, its model."""
+        out = {"device": self.device.alias}
+        return out if self.device.is_cpu else {**out, "device_model": self.device.name}
 
     def reset(self, rows: np.ndarray, poses: np.ndarray) -> None:
         """Reset whole worlds `rows` (warm starts included) and place their robots at rest."""
@@ -196,27 +236,3 @@ class WarpBackend:
         with wp.ScopedDevice(self.device):
             for k, value in kept.items():
                 getattr(self.d, k).assign(value)
-
-
-class WarpBatchRunner(BatchRunner):
-    """`BatchRunner` (continuous batching `run()`, `reset()`/`step()`) on one lane: a
-    `WarpBackend` of all `capacity` slots on `device`. Warp batches the worlds itself, so there
-    is no second lane nor thread.
-
-    Built on `BatchRunner` from outside (its `lanes` are replaced): until `BatchRunner` and
-    `generate` take a backend by name (docs/WARP.md), this is how to play runs on Warp."""
-
-    def __init__(
-        self,
-        config: E.EpisodeConfig,
-        capacity: int,
-        device: str | None = None,
-        deterministic: bool = False,
-    ):
-        super().__init__(config, 1, threads=1)  # a one-slot MuJoCo lane, replaced below
-        self.capacity = capacity
-        static = build_static_model(config.station)
-        self.lanes = [
-            WarpBackend(self.model, static, capacity, device, deterministic=deterministic)
-        ]
-        self._held = np.zeros(capacity, bool)

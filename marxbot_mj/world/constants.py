@@ -41,6 +41,7 @@ STATION_BOUNDING_RADIUS = 0.3048  # m (paper); the goal's distance from the stat
 
 # --- tasks ---
 CONTROL_TIMESTEP = 0.1  # s (paper)
+SUBSTEPS = 10  # physics steps of mjcf/scene.xml's 0.01 s timestep per control step (ours)
 EPISODE_STEPS = 200  # control steps = 20 s (paper)
 STEPS_AFTER_GOAL = 10  # the run ends 10 control steps after the goal is reached (paper)
 FIXED_GOAL = (STATION_BOUNDING_RADIUS + ROBOT_RADIUS, 0.0, math.pi)  # (0.3898, 0, pi)

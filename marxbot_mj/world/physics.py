@@ -10,6 +10,7 @@ from dm_control import mujoco as dm_mujoco
 from dm_control.mujoco import wrapper
 
 from marxbot_mj.world import constants as C
+from marxbot_mj.world import variants
 from marxbot_mj.world.geometry import yaw_from_quat
 from marxbot_mj.world.scanner import Scanner
 from marxbot_mj.world.scene import build_model, build_static_model, resting_height
@@ -20,11 +21,19 @@ class Physics(dm_mujoco.Physics):
     """The scene with one marXbot. Poses are (x, y, yaw) in the station (= world) frame."""
 
     @classmethod
-    def load(cls, station: str = "mono", *, rangefinders: bool = True) -> Physics:
+    def load(
+        cls,
+        station: str = "mono",
+        *,
+        rangefinders: bool = True,
+        substeps: int = C.SUBSTEPS,
+        variant: variants.Variant | None = None,
+    ) -> Physics:
         """The scene with `station`. Without `rangefinders` its model is the batched runner's
         (`build_model(station, rangefinders=False)`): the 180 MJCF rangefinder sensors, which
         MuJoCo would evaluate on every substep, are left out; `scan()` never reads them."""
-        return cls.from_model(wrapper.MjModel(build_model(station, rangefinders=rangefinders)))
+        model = build_model(station, rangefinders=rangefinders, substeps=substeps, variant=variant)
+        return cls.from_model(wrapper.MjModel(model))
 
     def _ids(self) -> dict[str, int]:
         # Looked up once per physics; dm_control reloads keep the same model layout.
@@ -42,7 +51,8 @@ class Physics(dm_mujoco.Physics):
             # made by dm_control keeps the model, so the station is known by its colours).
             geoms = [mujoco.mj_name2id(m, obj.mjOBJ_GEOM, name) for name in C.STATION_GEOMS]
             station = identify(m.mat_rgba[m.geom_matid[geoms], :3])
-            self._scanner = Scanner(build_static_model(station.name))
+            scaled = variants.Variant(scale=variants.scale_of(m))  # the model's own station
+            self._scanner = Scanner(build_static_model(station.name, variant=scaled))
         return self._id_cache
 
     def robot_pose(self) -> np.ndarray:
@@ -74,6 +84,11 @@ class Physics(dm_mujoco.Physics):
         self.data.qvel[:] = 0.0
         self.data.act[:] = 0.0
         self.data.ctrl[:] = 0.0
+        mujoco.mj_forward(self.model.ptr, self.data.ptr)
+
+    def place_mocap(self, positions: np.ndarray, quaternions: np.ndarray) -> None:
+        """Put the mocap bodies (distractors: `world.variants`) at (nmocap, 3), (nmocap, 4)."""
+        self.data.mocap_pos[:], self.data.mocap_quat[:] = positions, quaternions
         mujoco.mj_forward(self.model.ptr, self.data.ptr)
 
     def wheel_speeds(self) -> np.ndarray:

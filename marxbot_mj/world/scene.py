@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 
 from marxbot_mj.world import constants as C
-from marxbot_mj.world import stations
+from marxbot_mj.world import stations, variants
 from marxbot_mj.world.assets import mjcf_dir
 
 
@@ -33,10 +33,23 @@ def build_spec(station: str = "mono") -> mujoco.MjSpec:
     return scene
 
 
-def build_model(station: str = "mono", *, rangefinders: bool = True) -> mujoco.MjModel:
+def build_model(
+    station: str = "mono",
+    *,
+    rangefinders: bool = True,
+    substeps: int = C.SUBSTEPS,
+    variant: variants.Variant | None = None,
+) -> mujoco.MjModel:
     """The compiled scene. Without `rangefinders` the 180 MJCF rangefinder sensors are left out:
-    the batched runner casts the scan itself once per control step instead of every substep."""
+    the batched runner casts the scan itself once per control step instead of every substep.
+    `substeps`: physics steps per control step (the timestep is the control step over it).
+    `variant`: the station scaled and the distractors' bodies (`variants.Variant`)."""
     spec = build_spec(station)
+    variants.apply(spec, variant)
+    if substeps != C.SUBSTEPS:  # the default keeps the MJCF's own timestep, bit for bit
+        if not (isinstance(substeps, int) and substeps >= 1):
+            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+        spec.option.timestep = C.CONTROL_TIMESTEP / substeps
     if not rangefinders:
         for sensor in list(spec.sensors):
             if sensor.type == mujoco.mjtSensor.mjSENS_RANGEFINDER:
@@ -44,13 +57,17 @@ def build_model(station: str = "mono", *, rangefinders: bool = True) -> mujoco.M
     return spec.compile()
 
 
-def build_static_model(station: str = "mono") -> mujoco.MjModel:
+def build_static_model(
+    station: str = "mono", *, variant: variants.Variant | None = None
+) -> mujoco.MjModel:
     """The scene without the robot: only what the scanner's rays can hit, which never moves.
 
     Rays cast in it give the same hits as in the full scene with the robot excluded, and
-    need no kinematics of the robot, so every scan is cast in it (`scanner.Scanner`).
+    need no kinematics of the robot, so every scan is cast in it (`scanner.Scanner`). A
+    variant's station is scaled here; its distractors are cast apart (`variants`).
     """
     spec = build_spec(station)
+    variants.apply(spec, variant, robot=False)
     spec.delete(spec.body(C.ROBOT_BODY))
     for element in [*spec.sensors, *spec.actuators]:  # all of them refer to the robot
         spec.delete(element)

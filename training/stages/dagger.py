@@ -26,6 +26,7 @@ from marxbot_mj.data.dataset import Dataset, DatasetError
 from marxbot_mj.data.output import OutputKind, claim, write_json_atomic
 from marxbot_mj.episode.runs import GenerateConfig
 from marxbot_mj.expert import registry as experts
+from marxbot_mj.runner.backend import Simulator
 from marxbot_mj.runner.generate import generate
 from marxbot_mj.runner.mixture import MixturePolicy
 from training.fit.config import TrainConfig
@@ -78,26 +79,29 @@ def _round_data(
     k: int,
     out: Path,
     previous: Path | None,
-    threads: int,
+    sim: tuple[int, Simulator],
     round_zero: str | Path | None,
 ):
     """Round k's dataset: the expert's runs (k = 0), else the mixture's, labelled by the expert."""
     runs = config.data_runs if k == 0 else config.runs_per_round
     run_set = GenerateConfig(config.episode, runs=runs, seed=config.round_seed(k))
     data = out / f"round_{k}" / "data"
+    threads, simulator = sim
     if k == 0:
         if round_zero is not None:  # read only: never written to
             data = Path(round_zero)
             _check_round_zero(data, run_set)
         else:
-            generate(run_set, data, threads=threads)  # resumed, or reused once finished
+            generate(run_set, data, threads=threads, simulator=simulator)  # resumed, or reused
         return data, {"beta": 1.0, "policy": "expert"}
     beta = config.beta_of(k)
     name = f"dagger round {k}: expert with p={beta:g}, else network {network_digest(previous)}"
     if not _complete(data):
         learner = NetworkPolicy.from_checkpoint(previous)
         mixture = MixturePolicy(learner, beta, seed=config.round_seed(k))
-        generate(run_set, data, threads=threads, policy=mixture, policy_name=name)
+        generate(
+            run_set, data, threads=threads, policy=mixture, policy_name=name, simulator=simulator
+        )
     return data, {"beta": beta, "policy": name, "learner": str(previous)}
 
 
@@ -149,19 +153,25 @@ def run_dagger(
     round_zero: str | Path | None = None,
     threads: int = 0,
     log: Callable = print,
+    simulator: Simulator | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) every round into `out`; returns the state written to OUT/dagger.json.
     `round_zero`: a dataset of round 0's expert runs made before (a folder of other runs is
-    refused), instead of generating them into OUT/round_0/data."""
+    refused), instead of generating them into OUT/round_0/data. `simulator`: the backend every
+    round's runs and evaluations are simulated on (default: MuJoCo on the CPU)."""
     out = Path(out)
     with claim(out, DAGGER_RUN) as output:
-        state = _rounds(config, out, round_zero, threads, log)
+        state = _rounds(config, out, round_zero, (threads, simulator or Simulator()), log)
         output.finish()
     return state
 
 
 def _rounds(
-    config: DaggerConfig, out: Path, round_zero: str | Path | None, threads: int, log: Callable
+    config: DaggerConfig,
+    out: Path,
+    round_zero: str | Path | None,
+    sim: tuple[int, Simulator],
+    log: Callable,
 ) -> dict[str, Any]:
     state = _state(config, out)
     first = next((r for r in state["rounds"] if r["round"] == 0), None)
@@ -178,7 +188,7 @@ def _rounds(
     checkpoint: Path | None = None
     for k in range(config.rounds + 1):
         log(f"== DAgger round {k} of {config.rounds} (beta {config.beta_of(k):g}) ==")
-        data, mixture = _round_data(config, k, out, checkpoint, threads, round_zero)
+        data, mixture = _round_data(config, k, out, checkpoint, sim, round_zero)
         datasets.append(data)
         warm = checkpoint if (config.warm_start and checkpoint is not None) else None
         checkpoint = train(config.train, datasets, out / f"round_{k}" / "train", init_from=warm)
@@ -188,7 +198,8 @@ def _rounds(
             EvaluateConfig(
                 runs=config.eval_runs, seed=config.eval_seed, demos=False, figures=False
             ),
-            threads=threads,
+            threads=sim[0],
+            simulator=sim[1],
             perturbations=config.episode.perturbations,  # the rounds' world, as their data's
         )
         learned = metrics["learned"]

@@ -29,6 +29,7 @@ from marxbot_mj.episode.perturbations import Perturbations
 from marxbot_mj.episode.rules import EpisodeConfig
 from marxbot_mj.episode.runs import DEMO_POSES, GenerateConfig, check_run_set
 from marxbot_mj.metrics.closed_loop import closed_loop_metrics
+from marxbot_mj.runner.backend import Simulator
 from marxbot_mj.runner.generate import generate
 from training.net.config import ModelConfig, check_network_fits_task
 from training.stages.config import EvaluateConfig
@@ -43,15 +44,17 @@ EVALUATION = OutputKind(
 
 
 def _run_pair(
-    config: GenerateConfig, policy, name: str, out: Path, threads: int, which: str
+    config: GenerateConfig, policy, name: str, out: Path, sim: tuple[int, Simulator], which: str
 ) -> tuple[Path, Path]:
-    """The expert's and the network's runs of one run set (`which`: main, demo-circle, ...)."""
+    """The expert's and the network's runs of one run set (`which`: main, demo-circle, ...),
+    on `sim`: (threads, simulator)."""
     expert_dir, learned_dir = out / "expert", out / "learned"
-    generate(config, expert_dir, threads=threads, label=f"{which}: expert")
+    threads, simulator = sim
+    generate(config, expert_dir, threads=threads, label=f"{which}: expert", simulator=simulator)
     short = name.split(" (")[0]
     generate(
         config, learned_dir, threads=threads, policy=policy, policy_name=name,
-        label=f"{which}: {short}",
+        label=f"{which}: {short}", simulator=simulator,
     )  # fmt: skip
     return expert_dir, learned_dir
 
@@ -72,17 +75,20 @@ def evaluate(
     name: str | None = None,
     overwrite: bool = False,
     perturbations: Perturbations | None = None,
+    simulator: Simulator | None = None,
 ) -> dict[str, Any]:
     """Drive `checkpoint`'s network from `config.runs` starts and the expert from the same; write
     metrics, figures and recordings into `out`; return the metrics. Finished parts are reused
     (`overwrite`: replace what an earlier evaluation wrote there instead). `name`: what to call
     the network in progress bars and recordings (default: its kind, e.g. 'maxpool+dropout').
     `perturbations`: the world the runs play in, in place of the training data's (None: as the
-    data were made); metrics.json records those that are on."""
+    data were made); metrics.json records those that are on. `simulator`: the backend (and
+    device) both drive on (default: MuJoCo on the CPU), which metrics.json records."""
     config = config or EvaluateConfig()
     out = Path(out)
     with claim(out, EVALUATION, overwrite=overwrite) as output:
-        metrics = _evaluate(checkpoint, out, config, threads, name, perturbations)
+        sim = (threads, simulator or Simulator())
+        metrics = _evaluate(checkpoint, out, config, sim, name, perturbations)
         output.finish()
     return metrics
 
@@ -91,7 +97,7 @@ def _evaluate(
     checkpoint: str | Path,
     out: Path,
     config: EvaluateConfig,
-    threads: int,
+    sim: tuple[int, Simulator],
     name: str | None,
     perturbations: Perturbations | None,
 ) -> dict[str, Any]:
@@ -123,11 +129,11 @@ def _evaluate(
     demos = {d: GenerateConfig(episode, len(p), config.seed, d) for d, p in DEMO_POSES.items()}
     for run_set in [main, *(demos.values() if config.demos else ())]:
         check_run_set(run_set)  # all drawn and checked before the first run is simulated
-    expert_dir, learned_dir = _run_pair(main, policy, name, out, threads, "main")
+    expert_dir, learned_dir = _run_pair(main, policy, name, out, sim, "main")
     demo_dirs = {}
     if config.demos:
         for demo, demo_config in demos.items():
-            demo_dirs[demo] = _run_pair(demo_config, policy, name, out / demo, threads, demo)
+            demo_dirs[demo] = _run_pair(demo_config, policy, name, out / demo, sim, demo)
 
     try:
         about = (digest, task, station, trained_on, episode.perturbed())
@@ -156,6 +162,7 @@ def _report(checkpoint, out: Path, config: EvaluateConfig, about: tuple, demo_di
         "trained_on_station": trained_on["station"],
         "config": asdict(config),
         "perturbations": perturbed,
+        "simulation": learned.simulation,
         "provenance": provenance(),
         "learned": closed_loop_metrics(learned, reference=expert),
         "expert": closed_loop_metrics(expert, reference=expert),

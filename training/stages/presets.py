@@ -32,8 +32,8 @@ PAPER_R2 = {
 # The labels those scores were measured on, as far as we can tell: the paper's Park–Kuipers law's
 # wheel speeds before the ±0.30 m/s clamp (its networks output "wheel target speeds"; Enki
 # clamped them). With these all four rows reach the paper's numbers; with the clamped command,
-# whose linear speed the clamp ties to the turn, the monochrome rows' linear R² stays near 0.98
-# (docs/BENCHMARKS.md, "Training to the paper's quality").
+# whose linear speed the clamp ties to the turn, the monochrome rows' linear R² stays below
+# theirs (docs/BENCHMARKS.md, "Training to the paper's quality").
 PAPER_LABELS = {"expert": "paper", "target": RECIPES["paper"]["target"]}
 
 
@@ -111,7 +111,8 @@ class Preset:
 
     def minutes(self) -> float:
         """Expected wall minutes on the 2-core AMD EPYC VM, from the rates measured there
-        (`RATES`); the Xeon of docs/BENCHMARKS.md takes 0.55-0.65 of that."""
+        (`RATES`), an estimate: other machines differ (a 2-core Xeon VM with AVX-512 was
+        faster)."""
         from training.stages.config import DaggerConfig
 
         epochs = self.max_epochs or RECIPES[self.recipe]["max_epochs"]

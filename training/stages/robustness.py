@@ -32,9 +32,12 @@ class Sweep:
 
     name: str
     option: str
-    levels: tuple[float, ...]
+    levels: tuple[float | str, ...]  # numbers, or the names of choices (a palette)
     unit: str = ""
     scale: float = 1.0  # level shown as level * scale (cm for metres...)
+
+    def cell(self, level: float | str) -> str:
+        return f"{self.option}={level if isinstance(level, str) else format(level, 'g')}"
 
 
 # The matrix: each perturbation at the levels the robustness issue measured, then the combined
@@ -46,6 +49,10 @@ SWEEPS = (
     Sweep("station brightness", "station_brightness", (0.8,), "x"),
     Sweep("wheel noise", "wheel_noise", (0.02, 0.05, 0.10), "%", 100),
     Sweep("command lag", "lag_steps", (1,), "steps"),
+    # Station variants and distractors (ours: scale +-10 %, the palettes, 2 and 4 objects).
+    Sweep("station scale", "station_scale", (0.9, 1.1), "x"),
+    Sweep("station palette", "station_palette", ("darker", "lighter", "swapped"), "palette"),
+    Sweep("distractor objects", "distractors", (2, 4), "objects"),
 )
 REALISTIC = Perturbations(
     scan_noise=0.01, ray_dropout=0.02, colour_noise=0.2, wheel_noise=0.05, lag_steps=1
@@ -65,7 +72,7 @@ def cells(only: tuple[str, ...] = ()) -> dict[str, Perturbations]:
         if only and sweep.option not in only:
             continue
         for level in sweep.levels:
-            out[f"{sweep.option}={level:g}"] = Perturbations(**{sweep.option: level})
+            out[sweep.cell(level)] = Perturbations(**{sweep.option: level})
     if not only or "realistic" in only:
         out["realistic"] = REALISTIC
     return out
@@ -127,14 +134,20 @@ def _figure(sweep: Sweep, results: dict, folder: Path) -> Path:
     import matplotlib.pyplot as plt
 
     levels = [getattr(Perturbations(), sweep.option), *sweep.levels]  # clean: its default
-    names = ["clean", *(f"{sweep.option}={level:g}" for level in sweep.levels)]
+    names = ["clean", *(sweep.cell(level) for level in sweep.levels)]
+    named = any(isinstance(level, str) for level in levels)  # choices: evenly spaced, labelled
+    at = list(range(len(levels))) if named else [lv * sweep.scale for lv in levels]
+    if not named:  # in order of the level (the clean one may lie between: scale 0.9 .. 1.1)
+        at, names = (list(t) for t in zip(*sorted(zip(at, names, strict=True)), strict=True))
     fig, ax = plt.subplots(figsize=(5.5, 3.6), constrained_layout=True)
     for who, style in (("learned", "-o"), ("expert", "--s")):
         for key, label in (("success_docking", "docking 2 cm / 5°"),
                            ("success_strict", "strict 1 mm / 0.5°")):  # fmt: skip
             values = [100 * results[n][who][key] for n in names if n in results]
-            shown = [lv * sweep.scale for lv, n in zip(levels, names, strict=True) if n in results]
+            shown = [x for x, n in zip(at, names, strict=True) if n in results]
             ax.plot(shown, values, style, label=f"{who}: {label}")
+    if named:
+        ax.set_xticks(at, [str(level) for level in levels])
     ax.set_xlabel(f"{sweep.name} ({sweep.unit})")
     ax.set_ylabel("runs (%)")
     ax.set_ylim(-3, 103)

@@ -29,6 +29,11 @@ class Task:
         """(3,) goal pose (x, y, yaw) of a run, drawn from the run's own stream."""
         raise NotImplementedError
 
+    def scaled_goal(self, goal: np.ndarray, scale: float) -> np.ndarray:
+        """(3,) the goal drawn for the reference station, at the station scaled by `scale` about
+        its origin (`--station-scale`): unchanged unless the task says otherwise."""
+        return goal
+
     def check_goal(self, goal: Sequence[float]) -> np.ndarray:
         """`goal` (x, y, yaw) as an array if the task can aim at it, else a ValueError saying
         why and what to do instead."""

@@ -19,6 +19,13 @@ class FixedGoal(Task):
     def sample_goal(self, random: np.random.RandomState) -> np.ndarray:
         return np.array(self.goal)
 
+    def scaled_goal(self, goal: np.ndarray, scale: float) -> np.ndarray:
+        """The paper's docking pose puts the robot's rim on the station's bounding circle, which
+        scales with the station: the goal moves out (in) along its bearing with it."""
+        distance = math.hypot(*goal[:2])
+        moved = (distance - C.ROBOT_RADIUS) * scale + C.ROBOT_RADIUS
+        return np.array([*(np.asarray(goal[:2]) * moved / distance), goal[2]])
+
     def check_goal(self, goal: Sequence[float]) -> np.ndarray:
         finite_goal(goal)
         raise ValueError(

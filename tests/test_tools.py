@@ -23,6 +23,7 @@ TOOLS = Path(__file__).resolve().parent.parent / "tools"
         "expert_rates.py",
         "published.py",
         "substeps_study.py",
+        "policy_families.py",
     ],
 )
 def test_a_tool_answers_help(script):

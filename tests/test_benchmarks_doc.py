@@ -57,7 +57,7 @@ CHECKS = [
     (EP, "| 'paper' (the paper's law) | Task 1, mono | ⟨entries/t1-paper-mono-s0/summary/control_steps_per_s|sp⟩ | ⟨entries/t1-paper-mono-s0/summary/wall_seconds|.1f⟩ s |"),
     (EP, "| 'smooth' | Task 2 (ring goals), poly | ⟨entries/t2-smooth-poly-s0/summary/control_steps_per_s|sp⟩ | ⟨entries/t2-smooth-poly-s0/summary/wall_seconds|.1f⟩ s |"),
     (EP, "| 'paper' | Task 2 (ring goals), poly | ⟨entries/t2-paper-poly-s0/summary/control_steps_per_s|sp⟩ | ⟨entries/t2-paper-poly-s0/summary/wall_seconds|.1f⟩ s |"),
-    (ER, 'Recorded at commit ⟨commit|⟩ on ⟨cpu|⟩, ⟨date|⟩ ([`benchmarks/expert_rates.json`](benchmarks/expert_rates.json); its `command` reads `⟨command|⟩`, written before the recorder named scripts as `python tools/…`), ⟨runs|d⟩ runs a round:'),
+    (ER, 'Recorded by `⟨command|⟩` at commit ⟨commit|⟩ on ⟨cpu|⟩, ⟨date|⟩ ([`benchmarks/expert_rates.json`](benchmarks/expert_rates.json)), ⟨runs|d⟩ runs a round:'),
     (ER, '| 1 | ⟨control_steps_per_s/smooth/0|sp⟩ | ⟨control_steps_per_s/replanning/0|sp⟩ | ⟨replanning_over_smooth/0|.2f⟩ |'),
     (ER, '| 2 | ⟨control_steps_per_s/smooth/1|sp⟩ | ⟨control_steps_per_s/replanning/1|sp⟩ | ⟨replanning_over_smooth/1|.2f⟩ |'),
     (ER, '| median | | | **⟨median_ratio|.2f⟩** |'),

@@ -83,13 +83,28 @@ def _costs(checkpoint: Path) -> dict[str, int]:
     return {"parameters": parameter_count(policy.model), "flops_per_decision": 2 * macs}
 
 
+def _weights(run: Path, out: Path) -> dict[str, str]:
+    """The run's best weights alone (as a release keeps them: ~1 MB, no optimiser state) in
+    `out`, so that the next comparison is an evaluation; returns its path and SHA-256."""
+    import hashlib
+
+    from training.net.checkpoint import load_checkpoint, save_checkpoint
+    from training.stages.release import KEEP_INFO
+
+    checkpoint = load_checkpoint(run)
+    info = {k: checkpoint.info[k] for k in KEEP_INFO if k in checkpoint.info}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(out, info, checkpoint.model)
+    return {"weights": out.name, "weights_sha256": hashlib.sha256(out.read_bytes()).hexdigest()}
+
+
 def _spread(values: list[float]) -> dict[str, float]:
     return {"mean": round(statistics.fmean(values), 4), "min": round(min(values), 4),
             "max": round(max(values), 4),
             "sd": round(statistics.stdev(values), 4) if len(values) > 1 else 0.0}  # fmt: skip
 
 
-def family_record(runs: Path, family: str, times: dict) -> dict:
+def family_record(runs: Path, family: str, times: dict, out: Path) -> dict:
     """The JSON of one family: per seed and mean / spread over its training seeds."""
     from marxbot_mj.data.provenance import provenance
 
@@ -102,6 +117,8 @@ def family_record(runs: Path, family: str, times: dict) -> dict:
             "seed": seed, **{k: metrics["learned"][k] for k in KEYS},
             "training_seconds": round(trained - start, 1),
             "evaluation_seconds": round(evaluated - trained, 1), "network": metrics["network"],
+            **_weights(runs / f"{family}-seed{seed}",
+                       out / "checkpoints" / f"{family}-seed{seed}.safetensors"),
         })  # fmt: skip
     first = runs / f"{family}-seed{seeds[0]}"
     config = json.loads((first / "config.json").read_text())
@@ -162,7 +179,7 @@ def main() -> int:
                  if not r[0].startswith("FAIL")}  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
     for family in sorted({f for f, _ in times}):
-        record = family_record(args.runs, family, times)
+        record = family_record(args.runs, family, times, args.out)
         path = args.out / f"{family}-{TASK}-{STATION}.json"
         path.write_text(json.dumps(record, indent=2) + "\n")
         print(f"wrote {path}")

@@ -47,7 +47,7 @@ def test_the_weights_behind_every_mean_are_committed_and_load():
 
     for path in sorted(FOLDER.glob("*.json")):
         for seed in json.loads(path.read_text())["seeds"]:
-            weights = FOLDER / "checkpoints" / seed["weights"]
+            weights = FOLDER.parents[2] / "models" / "families" / seed["weights"]
             assert weights.stat().st_size <= 5e6, weights  # the bound per checkpoint
             assert hashlib.sha256(weights.read_bytes()).hexdigest() == seed["weights_sha256"]
             assert NetworkPolicy.from_checkpoint(weights).info["dataset"]["station"] == "poly"

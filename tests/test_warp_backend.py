@@ -202,7 +202,7 @@ def test_the_vector_env_steps_alike_on_warp():
 
     envs = [
         DockingVectorEnv(4, station="poly", threads=1, **kw)
-        for kw in ({}, {"backend": "warp", "device": DEVICE})
+        for kw in ({}, {"backend": "warp", "backend_device": DEVICE})
     ]
     obs = [env.reset(seed=5)[0] for env in envs]
     action = np.tile([[0.1, 0.05]], (4, 1)).astype(np.float32)

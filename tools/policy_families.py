@@ -31,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 TASK, STATION = "fixed_goal", "poly"
 WARMUP, DECISIONS = 100, 1000
+WEIGHTS = ROOT / "models" / "families"  # pretrained controllers live under models/ (≤ 5 MiB)
 KEYS = ("success_docking", "success_strict", "station_contact_fraction")
 
 
@@ -118,7 +119,7 @@ def family_record(runs: Path, family: str, times: dict, out: Path) -> dict:
             "training_seconds": round(trained - start, 1),
             "evaluation_seconds": round(evaluated - trained, 1), "network": metrics["network"],
             **_weights(runs / f"{family}-seed{seed}",
-                       out / "checkpoints" / f"{family}-seed{seed}.safetensors"),
+                       WEIGHTS / f"{family}-seed{seed}.safetensors"),
         })  # fmt: skip
     first = runs / f"{family}-seed{seeds[0]}"
     config = json.loads((first / "config.json").read_text())

@@ -42,7 +42,7 @@ _REFUSED = {
 
 class DockingVectorEnv(VectorEnv):
     """`num_envs` robots on the docking task `task`, on `threads` simulation threads (0: all
-    cores) of the `backend` ('mujoco'; 'warp': MuJoCo Warp on `device`, docs/WARP.md);
+    cores) of the `backend` ('mujoco'; 'warp': MuJoCo Warp on `backend_device`, docs/WARP.md);
     `options` are the other fields of `EpisodeConfig`, as for `DockingEnv`."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -55,7 +55,7 @@ class DockingVectorEnv(VectorEnv):
         privileged: bool = False,
         threads: int = 0,
         backend: str = "mujoco",
-        device: str | None = None,
+        backend_device: str | None = None,
         **options: Any,
     ):
         where = f"DockingVectorEnv({task!r})"
@@ -73,7 +73,7 @@ class DockingVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.metadata = dict(self.metadata)  # per instance, as make_vec's spec is
-        simulator = Simulator(backend, device)
+        simulator = Simulator(backend, backend_device)
         self._runner = BatchRunner(self.config, self.num_envs, threads, simulator)
         self._seeds: list[int | None] = [None] * self.num_envs
         self._episodes = np.zeros(self.num_envs, dtype=np.int64)

@@ -17,7 +17,9 @@ import re
 import sys
 from pathlib import Path
 
+import docquote
 import pytest
+from docquote import one_line
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs" / "BENCHMARKS.md"
@@ -97,37 +99,14 @@ NOT_FIGURES = (
 )  # fmt: skip
 
 
-def _value(record, path: str):
-    for key in path.split("/"):
-        record = record[int(key)] if isinstance(record, list) else record[key]
-    return record
-
-
-def _format(value, spec: str) -> str:
-    if spec == "sp":
-        return f"{round(value):,}".replace(",", " ")
-    if spec == "G":
-        return f"{value / 1e9:.0f}"
-    if spec == "M":
-        return f"{value / 1e6:.2f}"
-    if spec.startswith("%"):
-        return format(100 * value, spec[1:])
-    return format(value, spec)
-
-
 def render(text: str, source: str) -> str:
-    record = json.loads((ROOT / source).read_text())
-    return re.sub(r"⟨([^|⟩]+)\|([^⟩]*)⟩", lambda m: _format(_value(record, m[1]), m[2]), text)
-
-
-def _one_line(text: str) -> str:
-    return re.sub(r"[ \t]*\n[ \t]*", " ", text)
+    return docquote.render(text, json.loads((ROOT / source).read_text()))
 
 
 @pytest.mark.parametrize(("source", "text"), CHECKS)
 def test_the_page_quotes_its_source(source, text):
-    expected = _one_line(render(text, source))
-    assert expected in _one_line(PAGE.read_text()), (
+    expected = one_line(render(text, source))
+    assert expected in one_line(PAGE.read_text()), (
         f"docs/BENCHMARKS.md should say {expected!r} ({source})"
     )
 
@@ -186,8 +165,8 @@ def _unsourced(page: str) -> str:
     text = text.replace(published.benchmarks_summary(), " ")
     text = re.sub(r"```.*?```", " ", text, flags=re.S)  # commands
     text = re.sub(r"^#.*$", " ", text, flags=re.M)  # headings
-    text = _one_line(text)
-    quoted = sorted((_one_line(render(t, s)) for s, t in CHECKS), key=len, reverse=True)
+    text = one_line(text)
+    quoted = sorted((one_line(render(t, s)) for s, t in CHECKS), key=len, reverse=True)
     for figure in quoted:
         text = text.replace(figure, " ")
     text = re.sub(r"`[^`]*`", " ", text)  # code: paths, commands, names

@@ -14,6 +14,7 @@ import re
 from pathlib import Path
 
 import pytest
+from docquote import one_line, render
 
 ROOT = Path(__file__).resolve().parent.parent
 RELEASE = "docs/results/release-2026-12-25"
@@ -231,32 +232,6 @@ CHECKS = [
 CHECKS += [("docs/EXPERT.md", source, "\n".join(rows)) for source, rows in EXPERT_TABLES.values()]
 
 
-def _value(record, path: str):
-    for key in path.split("/"):
-        record = record[int(key)] if isinstance(record, list) else record[key]
-    return record
-
-
-def _format(value, spec: str) -> str:
-    if spec.startswith("mm"):  # metres written in millimetres
-        return f"{format(1000 * value, spec[2:])} mm"
-    if spec == "sp":
-        return f"{round(value):,}".replace(",", " ")
-    if spec == "G":
-        return f"{value / 1e9:.0f}"
-    if spec == "M":
-        return f"{value / 1e6:.2f}"
-    if spec == "MB":
-        return f"{value / 1e6:.0f} MB"
-    if spec.startswith("%"):
-        return format(100 * value, spec[1:])
-    return format(value, spec)
-
-
-def render(text: str, record) -> str:
-    return re.sub(r"⟨([^|⟩]+)\|([^⟩]*)⟩", lambda m: _format(_value(record, m[1]), m[2]), text)
-
-
 def _load(path: str):
     record = json.loads((ROOT / path).read_text())
     if path == TOOLS:
@@ -332,9 +307,8 @@ def _unicycle_rows(record) -> dict:
 
 @pytest.mark.parametrize(("doc", "source", "text"), CHECKS)
 def test_the_doc_quotes_its_source(doc, source, text):
-    one_line = re.compile(r"[ \t]*\n[ \t]*")  # a figure may wrap
-    expected = one_line.sub(" ", render(text, _load(source)))
-    page = one_line.sub(" ", (ROOT / doc).read_text())
+    expected = one_line(render(text, _load(source)))
+    page = one_line((ROOT / doc).read_text())
     assert expected in page, f"{doc} should say {expected!r} ({source})"
 
 

@@ -126,6 +126,31 @@ def test_the_expert_still_docks_under_the_realistic_setting_and_datasets_record_
                            "scan_noise", "colour_range", "expert"]  # fmt: skip
 
 
+def test_uniform_levels_draw_each_runs_levels_between_none_and_the_given_ones():
+    """perturbation_levels="uniform": a run plays each level times its own draw from its
+    run's stream (brightness: its distance from 1), the same however it is played; fixed levels
+    are played as given; lag and the world's variants are not drawn."""
+    from marxbot_mj.episode.perturbations import run_levels
+
+    p = Perturbations(scan_noise=0.02, ray_dropout=0.1, station_brightness=0.8, wheel_bias=0.1,
+                      lag_steps=1, perturbation_levels="uniform")  # fmt: skip
+    runs = [run_levels(p, 5, run) for run in range(200)]
+    assert run_levels(p, 5, 3) == runs[3] and RunNoise(p, 5, 3).levels == runs[3]
+    noise = np.array([r.scan_noise for r in runs])
+    assert 0 <= noise.min() < 0.002 and 0.018 < noise.max() <= 0.02
+    assert abs(np.corrcoef(noise, [r.ray_dropout for r in runs])[0, 1]) < 0.25  # each its own
+    assert all(0.8 <= r.station_brightness <= 1 and r.lag_steps == 1 for r in runs)
+    assert all(r.wheel_noise == 0 for r in runs)  # off stays off
+    fixed = Perturbations(scan_noise=0.02)
+    assert run_levels(fixed, 5, 3) is fixed
+    # A run's scan is the scan of its drawn levels played as fixed ones.
+    drawn = runs[7]
+    fixed_at = Perturbations(**{**drawn.perturbed(), "perturbation_levels": "fixed"})
+    a = perturb_scan(*_scan(), p, RunNoise(p, 5, 7))
+    b = perturb_scan(*_scan(), fixed_at, RunNoise(fixed_at, 5, 7))
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
 @pytest.mark.parametrize(
     ("option", "value", "message"),
     [
@@ -184,3 +209,32 @@ def test_training_augments_scans_reproducibly_and_refuses_what_it_cannot_teach(t
     assert config.to_dict()["augment"] == {"ray_dropout": 0.05}
     assert TrainConfig.from_dict(config.to_dict()) == config
     assert TrainConfig.from_dict({**TrainConfig().to_dict(), "augment": {}}) == TrainConfig()
+
+
+def test_uniform_augmentation_draws_each_samples_levels_up_to_the_given_ones():
+    """`train --perturbation-levels uniform`: each sample's levels are the given ones, each
+    times a U(0, 1) draw, so a batch holds clean-looking scans and ones perturbed up to the
+    levels; the draws come from the run's generator (reproduced), and the option is recorded."""
+    import torch
+
+    from training.fit.augment import augment_batch
+    from training.fit.config import TrainConfig
+
+    scan = torch.zeros(4000, 4, 180)
+    scan[:, 3] = 1.0
+    levels = {"ray_dropout": 0.2, "scan_noise": 0.01}
+    a = augment_batch(scan, levels, torch.Generator().manual_seed(3), uniform=True)
+    b = augment_batch(scan, levels, torch.Generator().manual_seed(3), uniform=True)
+    assert torch.equal(a, b)
+    lost = (a[:, 3] == 1.5).float().mean(dim=1)  # each sample's dropped fraction
+    fixed = augment_batch(scan, levels, torch.Generator().manual_seed(3))
+    assert abs(float((fixed[:, 3] == 1.5).float().mean()) - 0.2) < 0.01
+    assert abs(float(lost.mean()) - 0.1) < 0.01  # E[U(0, 1)] x 0.2
+    assert float((lost < 0.02).float().mean()) > 0.05  # some samples nearly clean
+    assert float(lost.max()) > 0.25  # the top of the range (binomial tails about 0.2)
+    kept = a[:, 3] < 1.5
+    spread = torch.stack([(a[i, 3][kept[i]] - 1).std() for i in range(200)])
+    assert float(spread.min()) < 0.002 < 0.008 < float(spread.max())
+    config = TrainConfig(augment=Perturbations(ray_dropout=0.05, perturbation_levels="uniform"))
+    assert TrainConfig.from_dict(config.to_dict()) == config
+    assert config.to_dict()["augment"]["perturbation_levels"] == "uniform"

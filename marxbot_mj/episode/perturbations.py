@@ -26,7 +26,7 @@ scan), so its labels stay correct under every perturbation.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -116,6 +116,14 @@ class Perturbations:
                   "stands still for the first ones", "low": 0, "high": 20,
                   "what": "a number of control steps", "group": GROUP},
     )  # fmt: skip
+    perturbation_levels: str = field(
+        default="fixed",
+        metadata={"help": "the levels a run plays: the given ones (fixed), or each drawn per "
+                  "run from between none and the given one (uniform: domain-randomised runs; "
+                  "in `train`, per sample of the augmentation); lag, starts and the world's "
+                  "variants are not drawn", "choices": ("fixed", "uniform"), "what": "a draw",
+                  "group": GROUP},
+    )  # fmt: skip
     start_radius: float = field(
         default=C.INITIAL_RADIUS,
         metadata={"help": "radius (m) of the disc round the goal that uniform starts are drawn "
@@ -160,18 +168,40 @@ ALWAYS_RECORDED = ("wheel_noise", "scan_noise")
 _STREAMS = {  # each perturbation's stream of (seed, run, k); 1 and 2 as before they had a module
     "wheel_noise": 1, "scan_noise": 2, "ray_dropout": 3, "colour_noise": 4, "wheel_bias": 5,
     "range": 6, "mount_yaw": 7, "sector_dropout": 8, "grazing_dropout": 9, "distractors": 10,
-    "station_palette": 11,
+    "station_palette": 11, "perturbation_levels": 12,
 }  # fmt: skip
+# The levels `perturbation_levels="uniform"` draws per run, each on its own: U(0, 1) times the
+# given level (brightness: its distance from 1). All are drawn, on or off, so a run's draws do
+# not depend on which perturbations are on.
+DRAWN_LEVELS = (
+    "wheel_noise", "scan_noise", "scan_noise_proportional", "range_bias", "range_scale",
+    "ray_dropout", "sector_dropout", "grazing_dropout", "colour_noise", "station_brightness",
+    "mount_yaw", "wheel_bias",
+)  # fmt: skip
 
 
 def stream(seed: int, run: int, name: str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, run, _STREAMS[name]]))
 
 
+def run_levels(p: Perturbations, seed: int, run: int) -> Perturbations:
+    """The levels run `run` plays: `p`'s own, or under `perturbation_levels="uniform"` each
+    drawn from its run's stream between none and `p`'s."""
+    if p.perturbation_levels != "uniform":
+        return p
+    u = stream(seed, run, "perturbation_levels").uniform(size=len(DRAWN_LEVELS))
+    drawn = {name: float(getattr(p, name) * k) for name, k in zip(DRAWN_LEVELS, u, strict=True)}
+    k = u[DRAWN_LEVELS.index("station_brightness")]
+    drawn["station_brightness"] = float(1 + (p.station_brightness - 1) * k)
+    return replace(p, **drawn)
+
+
 class RunNoise:
-    """One run's generators and per-run draws (None / neutral where a perturbation is off)."""
+    """One run's generators and per-run draws (None / neutral where a perturbation is off);
+    `levels`: the perturbations at this run's levels (`run_levels`)."""
 
     def __init__(self, p: Perturbations, seed: int, run: int):
+        p = self.levels = run_levels(p, seed, run)
         on = p.perturbed()
         # The station's part colours and the distractors of the run (`variants`), if any.
         self.palette: np.ndarray | None = None
@@ -209,6 +239,7 @@ def perturb_scan(
     """One run's scan (180,) float32 and (180, 3) uint8 as the perturbed scanner reports it.
     Each random perturbation draws a fixed number of values per step, hit or not, so a run's
     streams do not depend on what it saw."""
+    p = noise.levels
     hit = distance < C.SCAN_RANGE
     d = distance.copy()  # float32 throughout, as the range noise always was
     moved = False
@@ -259,6 +290,7 @@ def scans_are_perturbed(p: Perturbations) -> bool:
 def perturb_command(command: np.ndarray, p: Perturbations, noise: RunNoise) -> np.ndarray:
     """One run's (2,) clipped command as the motors apply it: its wheels' gains, then the
     per-step noise (lag is the caller's queue: `CommandQueue`)."""
+    p = noise.levels
     applied = command * noise.wheel_gain
     if "wheel_noise" in noise.rng:
         applied = applied * (1 + noise.rng["wheel_noise"].uniform(-1, 1, 2) * p.wheel_noise)

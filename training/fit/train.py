@@ -163,10 +163,11 @@ def _train_epoch(model, optimizer, loss_fn, data, z_target, shuffle, config, epo
     started, total, seen = time.perf_counter(), 0.0, 0
     step = (epoch - 1) * steps_per_epoch
     augment = config.augment.perturbed()
+    uniform = config.augment.perturbation_levels == "uniform"  # levels drawn per sample
     for scan, goal, target in data.batches(config.batch_size, shuffle, z_target):
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(config, step, total_steps)
-        scan = augment_batch(scan, augment, shuffle)  # unchanged without --ray-dropout etc.
+        scan = augment_batch(scan, augment, shuffle, uniform)  # as it was without --ray-dropout...
         turns = None
         if config.turn_scans:  # a fresh heading per sample and epoch, from the seed
             turns = torch.randint(SCAN_SIZE, (len(scan),), generator=shuffle, device=scan.device)

@@ -19,7 +19,11 @@ from training.stages.presets import DEFAULT_DATA, DEFAULT_OUT, PRESETS
 
 @dataclass(frozen=True)
 class TrainCommand:
-    data: Path = field(metadata={"help": "dataset folder (marxbot-mj generate --out)"})
+    data: Path = field(
+        metadata={"help": "dataset folder (marxbot-mj generate --out), or several joined by "
+                  "commas: their runs trained on together, each keeping its own split by run "
+                  "(e.g. clean and domain-randomised demonstrations)"},
+    )  # fmt: skip
     out: Path = field(metadata={"help": "run folder; an unfinished run there is resumed"})
     overwrite: bool = field(
         default=False,
@@ -27,6 +31,12 @@ class TrainCommand:
                   "wrote are removed)"},
     )  # fmt: skip
     progress: bool = field(default=True, metadata={"help": "show a progress bar"})
+
+    @property
+    def datasets(self) -> Path | list[Path]:
+        """The one folder, or the folders `--data` joins by commas."""
+        parts = [Path(p) for p in str(self.data).split(",") if p]
+        return parts[0] if len(parts) == 1 else parts
 
 
 @dataclass(frozen=True)
@@ -137,8 +147,9 @@ def _train(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     config = build_or_exit(parser, TrainConfig, args)
     command = build_or_exit(parser, TrainCommand, args)
     path = train(
-        config, command.data, command.out, progress=command.progress, overwrite=command.overwrite
-    )
+        config, command.datasets, command.out, progress=command.progress,
+        overwrite=command.overwrite,
+    )  # fmt: skip
     print(f"checkpoint: {path}")
     return 0
 

@@ -238,3 +238,22 @@ def test_uniform_augmentation_draws_each_samples_levels_up_to_the_given_ones():
     config = TrainConfig(augment=Perturbations(ray_dropout=0.05, perturbation_levels="uniform"))
     assert TrainConfig.from_dict(config.to_dict()) == config
     assert config.to_dict()["augment"]["perturbation_levels"] == "uniform"
+
+
+def test_train_takes_clean_and_randomised_datasets_together(tmp_path):
+    """`train --data A,B`: the runs of both trained on, each keeping its split; a dataset made
+    with `--perturbation-levels uniform` records the draw."""
+    clean, randomised, run = tmp_path / "clean", tmp_path / "dr", tmp_path / "run"
+    base = ["generate", "--runs", "10", "--no-figures", "--threads", "1", "--out"]
+    assert main([*base, str(clean)]) == 0
+    assert main([*base, str(randomised), "--seed", "1", "--ray-dropout", "0.1",
+                 "--wheel-bias", "0.05", "--perturbation-levels", "uniform"]) == 0  # fmt: skip
+    recorded = Dataset.open(randomised).config
+    assert recorded["perturbation_levels"] == "uniform" and recorded["ray_dropout"] == 0.1
+    assert main(["train", "--data", f"{clean},{randomised}", "--out", str(run), "--max-epochs",
+                 "1", "--no-progress"]) == 0  # fmt: skip
+    info = json.loads((run / "config.json").read_text())
+    assert info["data_dir"] == [str(clean), str(randomised)]
+    samples = sum(Dataset.open(d).num_steps for d in (clean, randomised))
+    splits = json.loads((run / "metrics.json").read_text())["splits"]
+    assert sum(s["samples"] for s in splits.values()) == samples

@@ -27,6 +27,7 @@ def trunk_config(config: ChunkNetConfig) -> ModelConfig:
         goal_conditioned=config.goal_conditioned,
         scan_input=config.scan_input,
         colour_from=config.colour_from,
+        repair_gaps=config.repair_gaps,
     )
 
 

@@ -135,6 +135,14 @@ class ModelConfig:
                   "what": "a distance (m; the scanner's range; 0: colour everywhere)"},
     )  # fmt: skip
 
+    repair_gaps: int = field(
+        default=0,
+        metadata={"help": "fill runs of up to this many rays that return nothing between two "
+                  "hits on one surface (within 10 cm) by interpolation, before the network "
+                  "sees the scan: lost returns (ours, training.net.scan_repair; 0: off)",
+                  "low": 0, "high": 10, "what": "a number of rays"},
+    )  # fmt: skip
+
     def __post_init__(self) -> None:
         validate(self)
         # Each arch's config is the class registered for it: a family's own options (and so
@@ -162,6 +170,7 @@ class ModelConfig:
             + (f"@{self.goal_join}" if self.goal_conditioned and self.goal_join != "fc1" else "")
             + ("+inverse" if self.scan_input == "inverse" else "")
             + (f"+colour{self.colour_from:g}" if self.colour_from else "")
+            + (f"+repair{self.repair_gaps}" if self.repair_gaps else "")
         )
 
     @property

@@ -31,6 +31,7 @@ def trunk_config(config: HistoryNetConfig) -> ModelConfig:
         goal_conditioned=config.goal_conditioned,
         scan_input=config.scan_input,
         colour_from=config.colour_from,
+        repair_gaps=config.repair_gaps,
     )
 
 

@@ -23,6 +23,7 @@ from torch import nn
 
 from training.net.config import ModelConfig
 from training.net.cpu_conv import fast_features, plan
+from training.net.scan_repair import repair_gaps
 
 SCAN_CHANNELS = 4  # R, G, B, distance (docs/PAPER.md, "Networks")
 DISTANCE = 3  # the range channel
@@ -80,8 +81,10 @@ class ScanNet(nn.Module):
     def scan_input(self, scan: torch.Tensor) -> torch.Tensor:
         """The scan as the convs see it: the range channel as given (m) or inverted (1/m, where
         1 mm at 20 cm moves the input 10x as much, relative to its spread, as in metres); with
-        `colour_from`, the colours faded out for near hits."""
+        `colour_from`, the colours faded out for near hits; with `repair_gaps`, lost returns
+        filled in first (`scan_repair`)."""
         config = self.config
+        scan = repair_gaps(scan, config.repair_gaps)
         if config.scan_input == "distance" and not config.colour_from:
             return scan
         colour, distance = scan[:, :DISTANCE], scan[:, DISTANCE:]

@@ -1,0 +1,222 @@
+"""Robust training recipes measured (the robustness issue, item 3): one JSON per recipe from its
+training seeds' robustness matrices, the targets checked, and the table of
+docs/results/robust/README.md.
+
+    python tools/robust_recipes.py --runs logs/robust-report --out docs/results/robust
+    python tools/robust_recipes.py --table docs/results/robust   # print the table
+
+`--runs` holds, per recipe R and training seed S, `R-seedS/` (the `marxbot-mj train` run) and
+`R-seedS-rob/robustness.json` (`marxbot-mj robustness` on the report seed). The weights are
+copied to models/robust/ (pretrained controllers live under models/, each within 5 MiB).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import shutil
+import statistics
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+WEIGHTS = ROOT / "models" / "robust"
+KEYS = ("success_docking", "success_strict", "station_contact_fraction")
+# The single perturbations at the middle levels the issue names, and the world's variants.
+MIDDLE = ("scan_noise=0.01", "ray_dropout=0.05", "colour_noise=0.2", "wheel_noise=0.05",
+          "lag_steps=1")  # fmt: skip
+VARIANTS = ("station_scale=0.9", "station_scale=1.1", "station_palette=darker",
+            "station_palette=lighter", "station_palette=swapped", "distractors=2",
+            "distractors=4")  # fmt: skip
+TABLE_CELLS = ("clean", "realistic", *MIDDLE, "station_brightness=0.8", *VARIANTS)
+
+
+def _spread(values: list[float]) -> dict[str, float]:
+    return {"mean": round(statistics.fmean(values), 4), "min": min(values), "max": max(values),
+            "sd": round(statistics.stdev(values), 4) if len(values) > 1 else 0.0}  # fmt: skip
+
+
+def _targets(station: str, mean: dict) -> list[dict]:
+    """The issue's targets for Task 1 (mean over the training seeds): what each asks, the
+    measured value and whether it is met. Variants are unseen only where the training data
+    did not hold them: the record says which the data held."""
+    d = {cell: m["success_docking"] for cell, m in mean.items()}
+    out = [
+        ("realistic docking >= 97 %", d["realistic"], d["realistic"] >= 0.97),
+        ("realistic strict >= 60 %", mean["realistic"]["success_strict"],
+         mean["realistic"]["success_strict"] >= 0.60),
+        ("realistic contact <= 1 %", mean["realistic"]["station_contact_fraction"],
+         mean["realistic"]["station_contact_fraction"] <= 0.01),
+    ]  # fmt: skip
+    for cell in MIDDLE:
+        out.append((f"{cell} docking within 2 points of clean", d[cell],
+                    d[cell] >= d["clean"] - 0.02))  # fmt: skip
+    for cell in VARIANTS:
+        out.append(
+            (
+                f"{cell} docking >= 95 %, contact <= 1 %",
+                d[cell],
+                d[cell] >= 0.95 and mean[cell]["station_contact_fraction"] <= 0.01,
+            )
+        )
+    return [{"target": t, "value": round(v, 4), "met": bool(m)} for t, v, m in out]
+
+
+def recipe_record(runs: Path, recipe: str, out: Path) -> dict:
+    from marxbot_mj.data.provenance import provenance
+
+    seeds, cells, expert, made = [], {}, {}, None
+    folders = sorted(runs.glob(f"{recipe}-seed[0-9]"))
+    for folder in folders:
+        matrix = json.loads((folder.parent / f"{folder.name}-rob" / "robustness.json").read_text())
+        made = made or matrix
+        config = json.loads((folder / "config.json").read_text())
+        weights = WEIGHTS / f"{folder.name}.safetensors"
+        WEIGHTS.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(folder / "checkpoint.safetensors", weights)
+        seed_cells = {n: {k: c["learned"][k] for k in KEYS} for n, c in matrix["cells"].items()}
+        for name, cell in matrix["cells"].items():
+            cells.setdefault(name, []).append(seed_cells[name])
+            expert[name] = {k: cell["expert"][k] for k in KEYS}
+        seeds.append({
+            "seed": config["train"]["seed"],
+            "weights": weights.relative_to(ROOT).as_posix(),
+            "weights_sha256": hashlib.sha256(weights.read_bytes()).hexdigest(),
+            "robustness_provenance": matrix["provenance"],
+            "cells": seed_cells,
+        })  # fmt: skip
+    mean = {n: {k: statistics.fmean(c[k] for c in v) for k in KEYS} for n, v in cells.items()}
+    spread = {n: {k: _spread([c[k] for c in v]) for k in KEYS} for n, v in cells.items()}
+    first = json.loads((folders[0] / "config.json").read_text())
+    record = {
+        "recipe": recipe,
+        "task": first["dataset"]["task"],
+        "station": first["dataset"]["station"],
+        "model": first["model"],
+        "augment": first["train"]["augment"],
+        "data": [p.replace(str(ROOT) + "/", "") for p in first["dataset"]["paths"]],
+        "report_seed": made["seed"],
+        "runs_per_cell": made["runs"],
+        "mean": mean,
+        "spread": spread,
+        "expert": expert,
+        "targets": _targets(first["dataset"]["station"], mean),
+        "seeds": seeds,
+        "provenance": {**provenance(),
+                       "command": " ".join(["python tools/robust_recipes.py", *sys.argv[1:]])},
+    }  # fmt: skip
+    (out / f"{recipe}.json").write_text(json.dumps(record, indent=2) + "\n")
+    return record
+
+
+def _cell(record: dict, cell: str) -> str:
+    m, s = record["mean"].get(cell), record["spread"].get(cell)
+    if m is None:
+        return "–"
+    return (f"{100 * m['success_docking']:.1f} ± {100 * s['success_docking']['sd']:.1f} / "
+            f"{100 * m['success_strict']:.1f}")  # fmt: skip
+
+
+def table(folder: Path) -> str:
+    """Docking ± sd / strict (%, mean of the training seeds) per cell, one column per recipe,
+    then how many of each recipe's targets are met."""
+    records = [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
+    head = "| cell | " + " | ".join(f"`{r['recipe']}`" for r in records) + " |"
+    rows = [head, "|---|" + "---|" * len(records)]
+    rows += [f"| {cell} | " + " | ".join(_cell(r, cell) for r in records) + " |"
+             for cell in TABLE_CELLS]  # fmt: skip
+    met = [f"{sum(t['met'] for t in r['targets'])} of {len(r['targets'])}" for r in records]
+    rows.append("| targets met | " + " | ".join(met) + " |")
+    return "\n".join(rows)
+
+
+DEV_CELLS = ("clean", "realistic", "scan_noise=0.01", "ray_dropout=0.02", "ray_dropout=0.05",
+             "colour_noise=0.2", "station_brightness=0.8", "lag_steps=1", "station_scale=1.1",
+             "station_palette=lighter", "station_palette=swapped", "distractors=4")  # fmt: skip
+
+
+def development(runs: Path, names: list[str], out: Path) -> dict:
+    """The development runs (one training seed each, the development seed's matrix): what each
+    recipe was and its cells, in the order tried."""
+    from marxbot_mj.data.provenance import provenance
+
+    tried = []
+    for name in names:
+        config = json.loads((runs / name / "config.json").read_text())
+        matrix = json.loads((runs / f"{name}-rob" / "robustness.json").read_text())
+        tried.append({
+            "name": name,
+            "station": config["dataset"]["station"],
+            "model": ModelName.of(config["model"]),
+            "augment": config["train"]["augment"],
+            "data": [p.replace(str(ROOT) + "/", "") for p in config["dataset"]["paths"]],
+            "seed": matrix["seed"],
+            "runs_per_cell": matrix["runs"],
+            "robustness_provenance": matrix["provenance"],
+            "cells": {n: {k: c["learned"][k] for k in KEYS} for n, c in matrix["cells"].items()},
+        })  # fmt: skip
+    record = {
+        "tried": tried,
+        "provenance": {
+            **provenance(),
+            "command": " ".join(["python tools/robust_recipes.py", *sys.argv[1:]]),
+        },
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(record, indent=2) + "\n")
+    return record
+
+
+class ModelName:
+    @staticmethod
+    def of(model: dict) -> str:
+        from training.net.config import ModelConfig
+
+        return ModelConfig.from_dict(model).name
+
+
+def development_table(path: Path) -> str:
+    """Docking / strict (%) per development run and cell."""
+    tried = json.loads(path.read_text())["tried"]
+    rows = ["| run | station | data | augmentation | network | " + " | ".join(DEV_CELLS) + " |",
+            "|---|---|---|---|---|" + "---|" * len(DEV_CELLS)]  # fmt: skip
+    for t in tried:
+        data = " + ".join(t["data"])
+        augment = ", ".join(f"{k} {v}" for k, v in t["augment"].items()) or "none"
+        cells = [t["cells"].get(c) for c in DEV_CELLS]
+        shown = [f"{100 * c['success_docking']:.0f} / {100 * c['success_strict']:.0f}"
+                 if c else "–" for c in cells]  # fmt: skip
+        rows.append(f"| {t['name']} | {t['station']} | {data} | {augment} | {t['model']} | "
+                    + " | ".join(shown) + " |")  # fmt: skip
+    return "\n".join(rows)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs", type=Path)
+    parser.add_argument("--out", type=Path)
+    parser.add_argument("--table", type=Path)
+    parser.add_argument("--development", default="", help="comma-separated run folders in --runs")
+    args = parser.parse_args()
+    if args.table:
+        print(development_table(args.table) if args.table.is_file() else table(args.table))
+        return 0
+    if args.development:
+        development(args.runs, args.development.split(","), args.out)
+        print(development_table(args.out))
+        return 0
+    args.out.mkdir(parents=True, exist_ok=True)
+    recipes = sorted({p.name.rsplit("-seed", 1)[0] for p in args.runs.glob("*-seed[0-9]")})
+    for recipe in recipes:
+        record = recipe_record(args.runs, recipe, args.out)
+        met = sum(t["met"] for t in record["targets"])
+        print(f"{recipe}: {met} of {len(record['targets'])} targets met")
+    print(table(args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -140,6 +140,11 @@ def _bare_replay_control_steps_per_s(
 
     ds = Dataset.open(dataset_dir)
     station = ds.config["station"]
+    if ds.config.get("station_scale", 1.0) != 1.0 or ds.config.get("distractors", 0):
+        raise ValueError(  # the bare model holds the reference station and no distractors
+            f"{dataset_dir} was played with a station variant (scale, distractors): bare replay "
+            "builds the reference world only; bench datasets of the default episode"
+        )
     model = build_model(station, rangefinders=False, substeps=ds.config.get("substeps", C.SUBSTEPS))
     simulator = simulator or Simulator()
     backend = simulator.single(model, build_static_model(station), ds.num_runs, threads)

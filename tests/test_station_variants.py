@@ -237,6 +237,10 @@ def test_datasets_record_the_variants_they_were_made_in(tmp_path):
     recorded = Dataset.open(tmp_path).config
     assert recorded["station_scale"] == 0.9 and recorded["distractors"] == 2
     assert recorded["station_palette"] == "random"
+    from marxbot_mj.bench import _bare_replay_control_steps_per_s
+
+    with pytest.raises(ValueError, match="bare replay builds the reference world only"):
+        _bare_replay_control_steps_per_s(str(tmp_path), 1)  # its model has neither
 
 
 def test_the_task_1_goal_moves_with_the_scaled_station_and_task_2_goals_do_not():

@@ -113,3 +113,18 @@ def test_substeps_set_the_timestep_and_are_recorded_only_when_changed():
     env = load("fixed_goal", station="mono", seed=1, substeps=2)
     assert env.physics.timestep() == pytest.approx(0.05)
     assert env.control_timestep() == pytest.approx(C.CONTROL_TIMESTEP)
+
+
+def test_evaluate_plays_the_substeps_asked_and_records_them(tmp_path):
+    """`evaluate --substeps K`: both drivers' runs at K physics steps per control step
+    (default: the training data's, the released controllers' 10)."""
+    out = tmp_path / "e"
+    argv = ["evaluate", "--model", "models/task1-poly", "--out", str(out), "--runs", "2",
+            "--no-demos", "--no-figures", "--threads", "1", "--substeps", "5"]  # fmt: skip
+    assert main(argv) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["config"]["substeps"] == 5
+    for driver in ("expert", "learned"):
+        assert Dataset.open(out / driver).config["substeps"] == 5
+    with pytest.raises(SystemExit):
+        main([*argv[:-2], "--substeps", "0", "--out", str(tmp_path / "f")])

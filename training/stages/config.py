@@ -41,6 +41,11 @@ class EvaluateConfig:
     )
     rerun: bool = field(default=False, metadata={"help": "write rerun recordings of a few runs"})
     figures: bool = field(default=True, metadata={"help": "draw the comparison figures (PNG)"})
+    substeps: int | None = field(
+        default=None,
+        metadata={"help": "physics steps per 0.1 s control step; default: the training data's "
+                  "(docs/SUBSTEPS.md)", **_COUNT},
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         validate(self)

@@ -121,7 +121,10 @@ def _evaluate(
     # The episode the training data played (its scanner settings above all), at `station`.
     trained_episode = trained_on.get("episode", {})
     world = asdict(perturbations) if perturbations is not None else {}
-    episode = EpisodeConfig(**{**trained_episode, "task": task, "station": station, **world})
+    physics = {"substeps": config.substeps} if config.substeps is not None else {}
+    episode = EpisodeConfig(
+        **{**trained_episode, "task": task, "station": station, **world, **physics}
+    )
     runs = (
         len(DEMO_POSES[config.initial_poses]) if config.initial_poses in DEMO_POSES else config.runs
     )

@@ -174,6 +174,24 @@ def _dagger(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     return 0
 
 
+def _dataset_configs(info: dict) -> list[dict]:
+    """What made each dataset a run trained on: the one the run records, or, for a run on
+    several (`train --data A,B`), each one's own record, read from its folder."""
+    paths = info["dataset"].get("paths", [])
+    if len(paths) <= 1:
+        return [info["dataset"].get("config", {})]
+    from marxbot_mj.data.dataset import Dataset
+
+    missing = [p for p in paths if not Path(p).is_dir()]
+    if missing:
+        raise SystemExit(
+            f"marxbot-mj release: the run trained on {len(paths)} datasets and {missing[0]} is "
+            "gone: the card's commands are written from each dataset's record, so release it "
+            "where its datasets are"
+        )
+    return [Dataset.open(p, verify=False).config for p in paths]
+
+
 def _release(command: ReleaseCommand) -> int:
     """Release a run with a model card whose commands rebuild it from scratch."""
     from marxbot_cli.options import flags_of
@@ -184,7 +202,6 @@ def _release(command: ReleaseCommand) -> int:
 
     info = load_checkpoint(command.train).info
     metrics = json.loads((command.eval / "metrics.json").read_text())
-    episode = EpisodeConfig(**info["dataset"].get("episode", {}))
     train = TrainConfig.from_dict(info["train"])
     dagger_file = command.train.parent.parent / "dagger.json"
     if dagger_file.exists():  # a DAgger round: its own command rebuilds every round
@@ -200,17 +217,22 @@ def _release(command: ReleaseCommand) -> int:
         build = [" ".join(["marxbot-mj dagger", *flags_of(dagger), "--out logs/dagger/run"])]
         trained = f"logs/dagger/run/{command.train.parent.name}/train"
     else:
-        made = info["dataset"].get("config", {})
-        run_set = {k: made[k] for k in ("runs", "seed", "initial_poses", "goal") if k in made}
-        if "goal" in run_set:
-            run_set["goal"] = tuple(run_set["goal"])
-        data = GenerateConfig(episode, **run_set)
-        build = [
-            " ".join(["marxbot-mj generate", *flags_of(data, keep=("task", "station")),
-                      "--out logs/data/run"]),
-            " ".join(["marxbot-mj train --data logs/data/run", *flags_of(train, keep=("arch",)),
-                      "--out logs/train/run"]),
+        datasets = _dataset_configs(info)  # each dataset the run trained on, as it was made
+        folders = ["logs/data/run"] if len(datasets) == 1 else [
+            f"logs/data/run{i}" for i in range(len(datasets))
         ]  # fmt: skip
+        build = []
+        for made, folder in zip(datasets, folders, strict=True):
+            run_set = {k: made[k] for k in ("runs", "seed", "initial_poses", "goal") if k in made}
+            if "goal" in run_set:
+                run_set["goal"] = tuple(run_set["goal"])
+            fields = {k: made[k] for k in EpisodeConfig.__dataclass_fields__ if k in made}
+            data = GenerateConfig(EpisodeConfig(**fields), **run_set)
+            build.append(" ".join(["marxbot-mj generate", *flags_of(data, keep=("task", "station")),
+                                   f"--out {folder}"]))  # fmt: skip
+        train_flags = flags_of(train, keep=("arch",))
+        build.append(" ".join([f"marxbot-mj train --data {','.join(folders)}", *train_flags,
+                               "--out logs/train/run"]))  # fmt: skip
         trained = "logs/train/run"
     evaluate = EvaluateConfig(**metrics["config"])
     build.append(
@@ -224,8 +246,10 @@ def _release(command: ReleaseCommand) -> int:
         )
     )
     others = [Path(p) / "metrics.json" for p in command.seed_evals.split(",") if p]
+    several = None if dagger_file.exists() else _dataset_configs(info)
     out = release(command.train, command.eval / "metrics.json", command.out, name=command.name,
-                  reproduce=build, seed_metrics=others, overwrite=command.overwrite)  # fmt: skip
+                  reproduce=build, seed_metrics=others, overwrite=command.overwrite,
+                  datasets=several)  # fmt: skip
     size = (out / "checkpoint.safetensors").stat().st_size / 1e6
     print(f"released {command.name} to {out}/ ({size:.1f} MB)")
     return 0

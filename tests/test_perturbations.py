@@ -257,3 +257,14 @@ def test_train_takes_clean_and_randomised_datasets_together(tmp_path):
     samples = sum(Dataset.open(d).num_steps for d in (clean, randomised))
     splits = json.loads((run / "metrics.json").read_text())["splits"]
     assert sum(s["samples"] for s in splits.values()) == samples
+    # Released, its card says what it was trained on and rebuilds both datasets.
+    evaluation, card = tmp_path / "eval", tmp_path / "card"
+    assert main(["evaluate", "--model", str(run), "--out", str(evaluation), "--runs", "2",
+                 "--no-demos", "--no-figures", "--threads", "1"]) == 0  # fmt: skip
+    assert main(["release", "--train", str(run), "--eval", str(evaluation), "--out", str(card),
+                 "--name", "together"]) == 0  # fmt: skip
+    text = (card / "README.md").read_text()
+    assert "* DAgger: none." in text and "(trained on together)" in text
+    assert "marxbot-mj generate --task fixed_goal" in text
+    assert "--ray-dropout 0.1 --wheel-bias 0.05 --perturbation-levels uniform" in text
+    assert "marxbot-mj train --data logs/data/run0,logs/data/run1" in text

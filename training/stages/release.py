@@ -45,12 +45,15 @@ def release(
     notes: list[str] | None = None,
     seed_metrics: list[Path] | None = None,
     overwrite: bool = False,
+    datasets: list[dict] | None = None,
 ) -> Path:
     """Write `out/checkpoint.safetensors` (the best weights of `run`) and `out/README.md`, the
     model card with the closed-loop `metrics` (an evaluation's metrics.json) and, given the
     evaluations of the same recipe's other training seeds (`seed_metrics`), the mean and spread
-    over all of them; returns `out`. An earlier release there is replaced only with `overwrite`
-    (`data.output`); everything is read and checked before the first byte is written."""
+    over all of them; returns `out`. `datasets`: the records of the datasets a run trained on
+    together (`train --data A,B`: not DAgger rounds). An earlier release there is replaced
+    only with `overwrite` (`data.output`); everything is read and checked before the first
+    byte is written."""
     out = Path(out)
     plan(out, RELEASE, overwrite=overwrite)
     checkpoint = load_checkpoint(run)
@@ -60,7 +63,7 @@ def release(
     history = checkpoint.info.get("history", [])
     info = {k: checkpoint.info[k] for k in KEEP_INFO if k in checkpoint.info}
     info["history"] = [{k: h[k] for k in ("epoch", "val_loss") if k in h} for h in history]
-    card = _card(name, out, checkpoint.info, found, reproduce, notes or [])
+    card = _card(name, out, checkpoint.info, found, reproduce, notes or [], datasets=datasets)
     if seeds:
         card = card.replace("\n\n## Data and training", f"\n\n{seeds}\n## Data and training", 1)
     with claim(out, RELEASE, overwrite=overwrite) as output:
@@ -134,13 +137,20 @@ def _card(
     reproduce: list[str],
     notes: list[str],
     seed_role: str = "its role: docs/results/SEEDS.md",
+    datasets: list[dict] | None = None,
 ) -> str:
     model = ModelConfig.from_dict(info["model"])
     train, data, episode = info["train"], info["dataset"], info["dataset"].get("episode", {})
-    dagger = "none" if not info.get("init_from") and len(data.get("paths", [])) <= 1 else (
+    together = datasets is not None and len(datasets) > 1  # `train --data A,B`, not DAgger
+    dagger = "none" if together or (
+        not info.get("init_from") and len(data.get("paths", [])) <= 1
+    ) else (
         f"{len(data['paths']) - 1} round{'s' * (len(data['paths']) > 2)} (data aggregated from "
         f"{len(data['paths'])} datasets)"
     )  # fmt: skip
+    made = [f"{_runs({'config': d})} of the episode {json.dumps(_episode(d))}"
+            for d in datasets] if together else [f"{_runs(data)} of the episode "
+                                                 f"{json.dumps(episode)}"]  # fmt: skip
     lines = [
         f"# {name}",
         "",
@@ -157,7 +167,7 @@ def _card(
         closed_loop_section(metrics, name, seed_role),
         "## Data and training",
         "",
-        f"* Data: {_runs(data)} of the episode {json.dumps(episode)}.",
+        f"* Data: {'; and '.join(made)}" + (" (trained on together)." if together else "."),
         f"* DAgger: {dagger}.",
         f"* Recipe: {train['recipe']} (batch {train['batch_size']}, Adam {train['lr']}, "
         f"{train['schedule']} over {train['max_epochs']} epochs, targets {train['target']} "
@@ -210,6 +220,13 @@ def _seed_table(seeds: list[dict]) -> str:
         *[f"| {k} | {v} |" for k, v in rows],
         "",
     ])  # fmt: skip
+
+
+def _episode(config: dict) -> dict:
+    """A dataset record's episode (what `train` records as the run's episode)."""
+    from marxbot_mj.episode.rules import EpisodeConfig
+
+    return {k: config[k] for k in EpisodeConfig.__dataclass_fields__ if k in config}
 
 
 def _runs(data: dict) -> str:

@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 WEIGHTS = ROOT / "models" / "robust"
+RELEASED = ROOT / "docs" / "results" / "release-2026-12-25"  # the controllers before
 KEYS = ("success_docking", "success_strict", "station_contact_fraction")
 # The single perturbations at the middle levels the issue names, and the world's variants.
 MIDDLE = ("scan_noise=0.01", "ray_dropout=0.05", "colour_noise=0.2", "wheel_noise=0.05",
@@ -44,7 +45,13 @@ def _targets(station: str, mean: dict) -> list[dict]:
     measured value and whether it is met. Variants are unseen only where the training data
     did not hold them: the record says which the data held."""
     d = {cell: m["success_docking"] for cell, m in mean.items()}
+    today = json.loads((RELEASED / f"task1-{station}" / "metrics.json").read_text())
+    seed, was = today["config"]["seed"], today["learned"]
     out = [
+        (f"clean docking no worse than today's task1-{station} ({100 * was['success_docking']:.1f}"
+         f" % on seed {seed})", d["clean"], d["clean"] >= was["success_docking"]),
+        (f"clean strict no worse than today's ({100 * was['success_strict']:.1f} %)",
+         mean["clean"]["success_strict"], mean["clean"]["success_strict"] >= was["success_strict"]),
         ("realistic docking >= 97 %", d["realistic"], d["realistic"] >= 0.97),
         ("realistic strict >= 60 %", mean["realistic"]["success_strict"],
          mean["realistic"]["success_strict"] >= 0.60),
@@ -120,16 +127,45 @@ def _cell(record: dict, cell: str) -> str:
             f"{100 * m['success_strict']:.1f}")  # fmt: skip
 
 
+def _released(station: str) -> dict:
+    """The released Task 1 controller's matrix at `station` (its own report seed)."""
+    return json.loads((RELEASED / f"task1-{station}" / "robustness.json").read_text())
+
+
+def _before(matrix: dict, cell: str) -> str:
+    learned = matrix["cells"].get(cell, {}).get("learned")
+    if learned is None:
+        return "–"
+    return f"{100 * learned['success_docking']:.0f} / {100 * learned['success_strict']:.0f}"
+
+
 def table(folder: Path) -> str:
-    """Docking ± sd / strict (%, mean of the training seeds) per cell, one column per recipe,
-    then how many of each recipe's targets are met."""
+    """Per cell, each recipe beside the released controller of its station: docking / strict
+    (%) of the released one (its own report seed, 100 runs a cell), then the recipe's docking
+    ± sd / strict (%, mean of the training seeds); last, how many targets each recipe meets."""
     records = [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
-    head = "| cell | " + " | ".join(f"`{r['recipe']}`" for r in records) + " |"
-    rows = [head, "|---|" + "---|" * len(records)]
-    rows += [f"| {cell} | " + " | ".join(_cell(r, cell) for r in records) + " |"
-             for cell in TABLE_CELLS]  # fmt: skip
-    met = [f"{sum(t['met'] for t in r['targets'])} of {len(r['targets'])}" for r in records]
+    before = [_released(r["station"]) for r in records]
+    head = "| cell | " + " | ".join(
+        f"`task1-{r['station']}` (released, seed {m['seed']}) | `{r['recipe']}`"
+        for r, m in zip(records, before, strict=True)
+    ) + " |"  # fmt: skip
+    rows = [head, "|---|" + "---|" * 2 * len(records)]
+    for cell in TABLE_CELLS:
+        shown = [f"{_before(m, cell)} | {_cell(r, cell)}"
+                 for r, m in zip(records, before, strict=True)]  # fmt: skip
+        rows.append(f"| {cell} | " + " | ".join(shown) + " |")
+    met = [f"– | {sum(t['met'] for t in r['targets'])} of {len(r['targets'])}" for r in records]
     rows.append("| targets met | " + " | ".join(met) + " |")
+    return "\n".join(rows)
+
+
+def targets_table(folder: Path) -> str:
+    """Each recipe's targets: what is asked, the mean measured, met or not."""
+    rows = ["| recipe | target | measured (mean of seeds) | |", "|---|---|---|---|"]
+    for path in sorted(folder.glob("*.json")):
+        r = json.loads(path.read_text())
+        rows += [f"| `{r['recipe']}` | {t['target']} | {100 * t['value']:.1f} % | "
+                 f"{'met' if t['met'] else '**not met**'} |" for t in r["targets"]]  # fmt: skip
     return "\n".join(rows)
 
 
@@ -202,7 +238,9 @@ def main() -> int:
     parser.add_argument("--development", default="", help="comma-separated run folders in --runs")
     args = parser.parse_args()
     if args.table:
-        print(development_table(args.table) if args.table.is_file() else table(args.table))
+        folder = args.table
+        print(development_table(folder) if folder.is_file() else
+              f"{table(folder)}\n\n{targets_table(folder)}")  # fmt: skip
         return 0
     if args.development:
         development(args.runs, args.development.split(","), args.out)
@@ -214,7 +252,7 @@ def main() -> int:
         record = recipe_record(args.runs, recipe, args.out)
         met = sum(t["met"] for t in record["targets"])
         print(f"{recipe}: {met} of {len(record['targets'])} targets met")
-    print(table(args.out))
+    print(f"{table(args.out)}\n\n{targets_table(args.out)}")
     return 0
 
 

@@ -191,6 +191,21 @@ def test_station_colours_come_from_the_mjcf():
         station_parts("stripes")
 
 
+def test_a_scaled_station_is_drawn_at_its_size():
+    from matplotlib.figure import Figure
+
+    from marxbot_mj.plots.draw import draw_station
+
+    drawn = {}
+    for size in (1.0, 1.1):
+        ax = Figure().add_subplot()
+        draw_station(ax, "poly", size=size)
+        drawn[size] = [(p.get_x(), p.get_width()) for p in ax.patches]
+    reference = [(b[0], b[1] - b[0]) for b in BOXES]
+    assert np.allclose(drawn[1.0], reference)
+    assert np.allclose(drawn[1.1], [(1.1 * x, 1.1 * w) for x, w in reference])
+
+
 # --------------------------------------------------------------------------- figures
 
 

@@ -29,13 +29,16 @@ def draw_station(
     zorder: float = 3,
     origin: Sequence[float] = (0.0, 0.0),
     scale: float = 1.0,
+    size: float = 1.0,
 ) -> None:
-    """The three boxes of the station, filled with their colours, outlined in black. Drawn at
+    """The three boxes of the station, filled with their colours, outlined in black; `size`:
+    the station scaled about its origin, as a scaled variant is (`--station-scale`). Drawn at
     (world - origin) * scale, for axes in another unit or centred elsewhere (e.g. mm from the
     goal)."""
     ox, oy = float(origin[0]), float(origin[1])
     for part in station_parts(station):
-        x0, x1, y0, y1 = ((v - o) * scale for v, o in zip(part.box, (ox, ox, oy, oy), strict=True))
+        box = (size * v for v in part.box)
+        x0, x1, y0, y1 = ((v - o) * scale for v, o in zip(box, (ox, ox, oy, oy), strict=True))
         ax.add_patch(
             Rectangle(
                 (x0, y0),

@@ -31,6 +31,7 @@ from marxbot_mj.plots.stats import (
     per_run,
     reached_text,
     station,
+    station_size,
 )
 from marxbot_mj.world import constants as C
 from marxbot_mj.world.geometry import pose_errors
@@ -46,7 +47,7 @@ def plot_initial(ax: Axes, ds: Dataset) -> None:
     initial = ds.runs["initial_pose"]
     seconds = ds.runs["steps_to_goal"] * C.CONTROL_TIMESTEP
     reached = ds.runs["reached"]
-    draw_station(ax, station(ds))
+    draw_station(ax, station(ds), size=station_size(ds))
     arrow = 0.12
     u, v = arrow * np.cos(initial[:, 2]), arrow * np.sin(initial[:, 2])
     if reached.any():
@@ -102,7 +103,8 @@ def plot_finals(ax: Axes, sets: Sequence[PolicySet]) -> None:
     goal = first.runs["goal_pose"][0]
     offsets_mm = [final_offsets(ds) * 1000 for _, ds, _ in sets]
     half = _zoom_half_width(np.concatenate(offsets_mm))
-    draw_station(ax, station(first), alpha=0.8, origin=goal[:2], scale=1000)
+    size = station_size(first)
+    draw_station(ax, station(first), alpha=0.8, origin=goal[:2], scale=1000, size=size)
     ax.add_patch(
         Circle(
             (0, 0),
@@ -162,7 +164,7 @@ def _heatmap_counts(ds: Dataset, edges: tuple[np.ndarray, np.ndarray]) -> np.nda
 
 def heatmap_edges(datasets: Sequence[Dataset]) -> tuple[np.ndarray, np.ndarray]:
     """Cell edges (m) on a HEATMAP_CELL grid covering every visited position and the station."""
-    boxes = BOXES
+    boxes = BOXES * max((station_size(ds) for ds in datasets), default=1.0)
     lo = np.array([boxes[:, 0].min(), boxes[:, 2].min()])
     hi = np.array([boxes[:, 1].max(), boxes[:, 3].max()])
     for ds in datasets:
@@ -183,7 +185,7 @@ def plot_heatmap(
     image = ax.pcolormesh(
         edges[0], edges[1], np.ma.masked_equal(counts, 0).T, cmap="magma_r", norm=norm, zorder=1
     )
-    draw_station(ax, station(ds), alpha=0.9)
+    draw_station(ax, station(ds), alpha=0.9, size=station_size(ds))
     goals = ds.runs["goal_pose"]
     if (goals == goals[0]).all():  # one goal (Task 1); Task 2's thousands would hide the map
         draw_goal(ax, goals[0], label=None)
@@ -294,7 +296,7 @@ def plot_positions_over_time(figure: Figure, ds: Dataset) -> None:
 def plot_trajectories(ax: Axes, ds: Dataset, runs: Sequence[int], *, ranges: bool) -> None:
     """Each run a coloured path; the robot drawn at its start (outline) and end (filled)."""
     poses = per_run(ds, "robot_pose")
-    draw_station(ax, station(ds))
+    draw_station(ax, station(ds), size=station_size(ds))
     points = [ds.runs["initial_pose"][:, :2]]
     for k, i in enumerate(runs):
         colour = run_colour(k, len(runs))

@@ -63,6 +63,11 @@ def station(ds: Dataset) -> str:
     return str(ds.config.get("station", "mono"))
 
 
+def station_size(ds: Dataset) -> float:
+    """The station's scale in the runs (a scaled variant), 1 for the reference station."""
+    return float(ds.config.get("station_scale", 1.0))
+
+
 def initial_poses(ds: Dataset) -> str:
     return str(ds.config.get("initial_poses", "uniform"))
 

@@ -230,6 +230,48 @@ def development_table(path: Path) -> str:
     return "\n".join(rows)
 
 
+NOISE = (0.0, 0.005, 0.01, 0.02, 0.05)  # the matrix's range-noise levels (m), 0: clean
+
+
+def _noise_cells(level: float) -> str:
+    return "clean" if level == 0 else f"scan_noise={level:g}"
+
+
+def noise_figure(folder: Path, path: Path) -> None:
+    """The curve that limits strict success: docking and strict against range noise, each
+    recipe (mean of its seeds, their range shaded) beside the released controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    records = [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
+    fig, axes = plt.subplots(1, len(records), figsize=(5.2 * len(records), 3.8), squeeze=False)
+    x = [100 * level for level in NOISE]
+    for ax, r in zip(axes[0], records, strict=True):
+        before = _released(r["station"])["cells"]
+        for key, label, colour in (("success_docking", "docking", "tab:blue"),
+                                   ("success_strict", "strict", "tab:orange")):  # fmt: skip
+            cells = [_noise_cells(level) for level in NOISE]
+            mean = [100 * r["mean"][c][key] for c in cells]
+            low = [100 * r["spread"][c][key]["min"] for c in cells]
+            high = [100 * r["spread"][c][key]["max"] for c in cells]
+            ax.plot(x, mean, "-o", color=colour, label=f"{r['recipe']}: {label}")
+            ax.fill_between(x, low, high, color=colour, alpha=0.2)
+            ax.plot(x, [100 * before[c]["learned"][key] for c in cells], "--", color=colour,
+                    alpha=0.7, label=f"task1-{r['station']} (released): {label}")  # fmt: skip
+        ax.set_xlabel("range noise σ (cm)")
+        ax.set_ylabel("runs (%)")
+        ax.set_ylim(0, 100)
+        ax.set_title(f"{r['recipe']}, {r['runs_per_cell']} runs a cell, seed {r['report_seed']}",
+                     fontsize=9)  # fmt: skip
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="center right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=Path)
@@ -252,6 +294,7 @@ def main() -> int:
         record = recipe_record(args.runs, recipe, args.out)
         met = sum(t["met"] for t in record["targets"])
         print(f"{recipe}: {met} of {len(record['targets'])} targets met")
+    noise_figure(args.out, args.out / "range-noise.png")
     print(f"{table(args.out)}\n\n{targets_table(args.out)}")
     return 0
 

@@ -5,7 +5,8 @@
 
 The card's "## Closed loop" section is replaced by the evaluation's (its seed's role named
 from docs/results/SEEDS.md), the earlier section kept below it under "Earlier measurement",
-and a "## Robustness" section is added; the evaluation's metrics.json replaces the folder's.
+and a "## Robustness" section is added (no earlier section where the card was released from
+this evaluation); the evaluation's metrics.json replaces the folder's.
 Both JSON files are copied to PUBLISHED/NAME/, the committed sources of the card's numbers.
 """
 
@@ -43,6 +44,11 @@ def main() -> int:
     earlier = card[start:end].replace("## Closed loop", "## Earlier measurement", 1)
     earlier = earlier.replace("(a seed used for nothing else)", "(seed 7, since found to be a "
                               "development seed: docs/results/SEEDS.md)")  # fmt: skip
+    released = json.loads((args.model / "metrics.json").read_text())
+    if released.get("config") == metrics.get("config") and released.get("network") == metrics.get(
+        "network"
+    ):  # released from this very evaluation: nothing earlier to keep
+        earlier = ""
     if "## Robustness" in card:  # run again: replace what an earlier run added
         r_start, r_end = _section(card, "Robustness")
         card = card[:r_start] + card[r_end:]

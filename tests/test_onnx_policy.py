@@ -22,7 +22,8 @@ from training.stages.evaluate import evaluate  # noqa: E402
 from training.stages.onnx_policy import OnnxPolicy, OnnxPolicyError, export_policy  # noqa: E402
 from training.stages.policy import NetworkPolicy  # noqa: E402
 
-MODELS = {"task1-poly": "fixed_goal", "task2-poly": "ring_goal"}
+# task1-poly-robust: a network with the lost-returns repair in its input (--repair-gaps 3).
+MODELS = {"task1-poly": "fixed_goal", "task2-poly": "ring_goal", "task1-poly-robust": "fixed_goal"}
 SCANS = 1000
 # float32 networks: the two runtimes sum the same products in other orders (onnxruntime's MLAS
 # kernels against torch's oneDNN/MKL ones), so outputs of about 0.3 m/s differ by float32 ulps
@@ -68,6 +69,16 @@ def test_onnx_matches_torch_on_real_scans(name, exported, scans):
     print(f"{name}: max |torch - onnxruntime| = {difference:.3g} m/s over {SCANS} scans")
     assert difference <= MAX_DIFFERENCE
     assert np.abs(onnx_speeds).max() <= 0.3 + 1e-7
+    # Scans with 5 % of their rays lost (read as the no-hit): what the repair fills in.
+    rng = np.random.default_rng(0)
+    lost = rng.uniform(size=obs.scan_distance.shape) < 0.05
+    holed = SimpleNamespace(
+        scan_distance=np.where(lost, np.float32(1.5), obs.scan_distance),
+        scan_colour=np.where(lost[..., None], np.uint8(128), obs.scan_colour),
+        goal=obs.goal,
+    )
+    holed_torch = NetworkPolicy.from_checkpoint(f"models/{name}")(holed)
+    assert np.abs(policy(holed) - holed_torch).max() <= MAX_DIFFERENCE
     # The dynamic batch: the graph on any batch size gives the chunked result's rows.
     feed = {"scan_distance": obs.scan_distance, "scan_colour": obs.scan_colour, "goal": obs.goal}
     for rows in (slice(0, 1), slice(5, 8), slice(0, SCANS)):

@@ -38,3 +38,16 @@ def render(text: str, record) -> str:
 def one_line(text: str) -> str:
     """A figure may wrap: compare with every line break (and its indent) as one space."""
     return re.sub(r"[ \t]*\n[ \t]*", " ", text)
+
+
+def tool(name: str):
+    """tools/NAME.py as a module: the script that made a committed JSON, whose table
+    functions the tests render the docs' tables with."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

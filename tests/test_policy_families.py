@@ -3,19 +3,16 @@ committed beside it, one per family and task, each with what the issue asks of i
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
+import docquote
+
 FOLDER = Path(__file__).resolve().parents[1] / "docs" / "results" / "policy-families"
-TOOL = FOLDER.parents[2] / "tools" / "policy_families.py"
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location("policy_families", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return docquote.tool("policy_families")
 
 
 def test_each_record_has_the_figures_and_their_provenance():

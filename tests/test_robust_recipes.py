@@ -5,23 +5,19 @@ weights under models/robust/, and the issue's targets checked from the figures."
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import json
 from pathlib import Path
 
+import docquote
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDER = ROOT / "docs" / "results" / "robust"
-TOOL = ROOT / "tools" / "robust_recipes.py"
 RECORDS = sorted(FOLDER.glob("*.json"))
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location("robust_recipes", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return docquote.tool("robust_recipes")
 
 
 @pytest.mark.parametrize("path", RECORDS, ids=[p.stem for p in RECORDS])

@@ -4,20 +4,17 @@ and the figure made from them."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
+import docquote
+
 ROOT = Path(__file__).resolve().parents[1]
 FOLDER = ROOT / "docs" / "results" / "sample-efficiency"
-TOOL = ROOT / "tools" / "sample_efficiency.py"
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location("sample_efficiency", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return docquote.tool("sample_efficiency")
 
 
 def test_the_curve_is_the_mean_of_its_points_on_the_report_seed():

@@ -6,8 +6,9 @@ docs/results/robust/README.md.
     python tools/robust_recipes.py --table docs/results/robust   # print the table
 
 `--runs` holds, per recipe R and training seed S, `R-seedS/` (the `marxbot-mj train` run) and
-`R-seedS-rob/robustness.json` (`marxbot-mj robustness` on the report seed). The weights are
-copied to models/robust/ (pretrained controllers live under models/, each within 5 MiB).
+`R-seedS-rob/robustness.json` (`marxbot-mj robustness` on the report seed). Seed 0's weights
+are its release's (models/R, `marxbot-mj release` first); the other seeds' best weights go to
+models/robust/ (pretrained controllers live under models/, each within 5 MiB).
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import shutil
 import statistics
 import sys
 from pathlib import Path
@@ -72,6 +72,24 @@ def _targets(station: str, mean: dict) -> list[dict]:
     return [{"target": t, "value": round(v, 4), "met": bool(m)} for t, v, m in out]
 
 
+def _weights(run: Path, recipe: str, seed: int) -> Path:
+    """Where the seed's best weights are kept: seed 0's in its release (models/RECIPE, by the
+    rule in SEEDS.md), the others' alone (~1 MB, no optimiser state, as a release keeps them)
+    in models/robust/."""
+    from training.net.checkpoint import load_checkpoint, save_checkpoint
+    from training.stages.release import KEEP_INFO
+
+    released = ROOT / "models" / recipe / "checkpoint.safetensors"
+    if seed == 0 and released.is_file():
+        return released
+    checkpoint = load_checkpoint(run)
+    info = {k: checkpoint.info[k] for k in KEEP_INFO if k in checkpoint.info}
+    out = WEIGHTS / f"{recipe}-seed{seed}.safetensors"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(out, info, checkpoint.model)
+    return out
+
+
 def recipe_record(runs: Path, recipe: str, out: Path) -> dict:
     from marxbot_mj.data.provenance import provenance
 
@@ -81,9 +99,7 @@ def recipe_record(runs: Path, recipe: str, out: Path) -> dict:
         matrix = json.loads((folder.parent / f"{folder.name}-rob" / "robustness.json").read_text())
         made = made or matrix
         config = json.loads((folder / "config.json").read_text())
-        weights = WEIGHTS / f"{folder.name}.safetensors"
-        WEIGHTS.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(folder / "checkpoint.safetensors", weights)
+        weights = _weights(folder, recipe, config["train"]["seed"])
         seed_cells = {n: {k: c["learned"][k] for k in KEYS} for n, c in matrix["cells"].items()}
         for name, cell in matrix["cells"].items():
             cells.setdefault(name, []).append(seed_cells[name])

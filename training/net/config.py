@@ -184,8 +184,12 @@ class ModelConfig:
         return False
 
     def to_dict(self) -> dict[str, Any]:
-        """Every field, and the schema they are written in (`from_dict` reads older ones)."""
-        return {**asdict(self), "schema": SCHEMA}
+        """Every field, and the schema they are written in (`from_dict` reads older ones);
+        `repair_gaps` only where it is on, so every record made before it reads as it did."""
+        fields = asdict(self)
+        if not fields.get("repair_gaps"):
+            fields.pop("repair_gaps", None)
+        return {**fields, "schema": SCHEMA}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:

@@ -204,6 +204,7 @@ def _release(command: ReleaseCommand) -> int:
     metrics = json.loads((command.eval / "metrics.json").read_text())
     train = TrainConfig.from_dict(info["train"])
     dagger_file = command.train.parent.parent / "dagger.json"
+    several = None  # the datasets a run trained on together, when it is no DAgger round
     if dagger_file.exists():  # a DAgger round: its own command rebuilds every round
         config = json.loads(dagger_file.read_text())["config"]
         round_ = command.train.parent.name.removeprefix("round_")
@@ -217,7 +218,7 @@ def _release(command: ReleaseCommand) -> int:
         build = [" ".join(["marxbot-mj dagger", *flags_of(dagger), "--out logs/dagger/run"])]
         trained = f"logs/dagger/run/{command.train.parent.name}/train"
     else:
-        datasets = _dataset_configs(info)  # each dataset the run trained on, as it was made
+        datasets = several = _dataset_configs(info)  # each dataset, as it was made
         folders = ["logs/data/run"] if len(datasets) == 1 else [
             f"logs/data/run{i}" for i in range(len(datasets))
         ]  # fmt: skip
@@ -246,7 +247,6 @@ def _release(command: ReleaseCommand) -> int:
         )
     )
     others = [Path(p) / "metrics.json" for p in command.seed_evals.split(",") if p]
-    several = None if dagger_file.exists() else _dataset_configs(info)
     out = release(command.train, command.eval / "metrics.json", command.out, name=command.name,
                   reproduce=build, seed_metrics=others, overwrite=command.overwrite,
                   datasets=several)  # fmt: skip

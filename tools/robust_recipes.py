@@ -42,8 +42,8 @@ def _spread(values: list[float]) -> dict[str, float]:
 
 def _targets(station: str, mean: dict) -> list[dict]:
     """The issue's targets for Task 1 (mean over the training seeds): what each asks, the
-    measured value and whether it is met. Variants are unseen only where the training data
-    did not hold them: the record says which the data held."""
+    measured value and whether it is met. Every variant is held to the unseen variants' bar;
+    which of them the training data held is said in docs/results/robust/README.md."""
     d = {cell: m["success_docking"] for cell, m in mean.items()}
     today = json.loads((RELEASED / f"task1-{station}" / "metrics.json").read_text())
     seed, was = today["config"]["seed"], today["learned"]
@@ -194,6 +194,7 @@ def development(runs: Path, names: list[str], out: Path) -> dict:
     """The development runs (one training seed each, the development seed's matrix): what each
     recipe was and its cells, in the order tried."""
     from marxbot_mj.data.provenance import provenance
+    from training.net.config import ModelConfig
 
     tried = []
     for name in names:
@@ -202,7 +203,7 @@ def development(runs: Path, names: list[str], out: Path) -> dict:
         tried.append({
             "name": name,
             "station": config["dataset"]["station"],
-            "model": ModelName.of(config["model"]),
+            "model": ModelConfig.from_dict(config["model"]).name,
             "augment": config["train"]["augment"],
             "data": [p.replace(str(ROOT) + "/", "") for p in config["dataset"]["paths"]],
             "seed": matrix["seed"],
@@ -220,14 +221,6 @@ def development(runs: Path, names: list[str], out: Path) -> dict:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=2) + "\n")
     return record
-
-
-class ModelName:
-    @staticmethod
-    def of(model: dict) -> str:
-        from training.net.config import ModelConfig
-
-        return ModelConfig.from_dict(model).name
 
 
 def development_table(path: Path) -> str:

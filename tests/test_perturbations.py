@@ -35,7 +35,7 @@ def _scan():
 
 def _perturbed(**options):
     p = Perturbations(**options)
-    return perturb_scan(*_scan(), p, RunNoise(p, seed=3, run=7))
+    return perturb_scan(*_scan(), RunNoise(p, seed=3, run=7))
 
 
 def test_dropped_rays_read_as_the_scanners_no_hit():
@@ -57,7 +57,7 @@ def test_grazing_rays_drop_only_where_the_range_changes_fast():
     distance[60:73] = 0.15 / np.cos(angles)
     colour = np.tile(np.array([0, 128, 128], np.uint8), (C.SCAN_RAYS, 1))
     p = Perturbations(grazing_dropout=1.0)
-    out, _ = perturb_scan(distance, colour, p, RunNoise(p, 0, 0))
+    out, _ = perturb_scan(distance, colour, RunNoise(p, 0, 0))
     assert np.all(out[2:39] == 0.5)  # square on: kept
     assert np.all(out[61:67] < C.SCAN_RANGE)  # 62 to 72 degrees: kept
     assert np.all(out[68:72] == C.SCAN_RANGE)  # 76 to 82 degrees: returned nothing
@@ -78,7 +78,7 @@ def test_range_noise_bias_and_scale_move_hits_only_and_stay_in_range():
     assert 0.005 < np.std(distance[:90]) < 0.03
     p = Perturbations(range_bias=0.05, range_scale=0.1)
     noise = RunNoise(p, 3, 7)
-    distance, _ = perturb_scan(*_scan(), p, noise)
+    distance, _ = perturb_scan(*_scan(), noise)
     expected = np.float32(0.5) * np.float32(noise.range_scale) + np.float32(noise.range_bias)
     assert np.all(distance[:90] == expected) and noise.range_bias != 0
     assert np.all(distance[90:] == C.SCAN_RANGE)
@@ -88,8 +88,7 @@ def test_each_perturbation_draws_from_its_own_stream():
     alone, _ = _perturbed(ray_dropout=0.3)
     with_more, colour = _perturbed(ray_dropout=0.3, colour_noise=0.2, scan_noise=0.01)
     assert np.array_equal(alone == C.SCAN_RANGE, with_more == C.SCAN_RANGE)
-    other_run = perturb_scan(*_scan(), Perturbations(ray_dropout=0.3),
-                             RunNoise(Perturbations(ray_dropout=0.3), 3, 8))[0]  # fmt: skip
+    other_run = perturb_scan(*_scan(), RunNoise(Perturbations(ray_dropout=0.3), 3, 8))[0]
     assert not np.array_equal(alone, other_run)
 
 
@@ -146,8 +145,8 @@ def test_uniform_levels_draw_each_runs_levels_between_none_and_the_given_ones():
     # A run's scan is the scan of its drawn levels played as fixed ones.
     drawn = runs[7]
     fixed_at = Perturbations(**{**drawn.perturbed(), "perturbation_levels": "fixed"})
-    a = perturb_scan(*_scan(), p, RunNoise(p, 5, 7))
-    b = perturb_scan(*_scan(), fixed_at, RunNoise(fixed_at, 5, 7))
+    a = perturb_scan(*_scan(), RunNoise(p, 5, 7))
+    b = perturb_scan(*_scan(), RunNoise(fixed_at, 5, 7))
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 

@@ -234,11 +234,11 @@ def _incidence(distance: np.ndarray) -> np.ndarray:
 
 
 def perturb_scan(
-    distance: np.ndarray, colour: np.ndarray, p: Perturbations, noise: RunNoise
+    distance: np.ndarray, colour: np.ndarray, noise: RunNoise
 ) -> tuple[np.ndarray, np.ndarray]:
     """One run's scan (180,) float32 and (180, 3) uint8 as the perturbed scanner reports it.
     Each random perturbation draws a fixed number of values per step, hit or not, so a run's
-    streams do not depend on what it saw."""
+    streams do not depend on what it saw. The levels are the run's own (`noise.levels`)."""
     p = noise.levels
     hit = distance < C.SCAN_RANGE
     d = distance.copy()  # float32 throughout, as the range noise always was
@@ -287,7 +287,7 @@ def scans_are_perturbed(p: Perturbations) -> bool:
     ))  # fmt: skip
 
 
-def perturb_command(command: np.ndarray, p: Perturbations, noise: RunNoise) -> np.ndarray:
+def perturb_command(command: np.ndarray, noise: RunNoise) -> np.ndarray:
     """One run's (2,) clipped command as the motors apply it: its wheels' gains, then the
     per-step noise (lag is the caller's queue: `CommandQueue`)."""
     p = noise.levels

@@ -217,7 +217,7 @@ def apply_command(
         return command
     applied = command.copy()
     for i in rows:
-        applied[i] = perturb_command(command[i], config, noises[i])
+        applied[i] = perturb_command(command[i], noises[i])
     return applied
 
 
@@ -239,7 +239,7 @@ def perturb_scans(
         return distance, colour
     distance, colour = distance.copy(), colour.copy()
     for i in rows:
-        distance[i], colour[i] = perturb_scan(distance[i], colour[i], config, noises[i])
+        distance[i], colour[i] = perturb_scan(distance[i], colour[i], noises[i])
     return distance, colour
 
 

@@ -23,6 +23,10 @@ _R_EPS = 1e-12  # law._R_EPS: below it the law takes the goal heading as the lin
 _SINC_EPS = np.finfo(np.float64).eps  # np.sinc's stand-in for 0
 _TWO_PI = 2.0 * np.pi
 _BOX_X0, _BOX_X1, _BOX_Y0, _BOX_Y1 = (np.ascontiguousarray(BOXES[:, [i]]) for i in range(4))
+# The box round all three: a point farther from it (along x or y) than its clearance is farther
+# from every box (exactly: each box's gap is at least that, hypot(a, b) >= a).
+_ALL_X0, _ALL_X1 = BOXES[:, 0].min(), BOXES[:, 1].max()
+_ALL_Y0, _ALL_Y1 = BOXES[:, 2].min(), BOXES[:, 3].max()
 
 
 def _leg_table(
@@ -125,7 +129,22 @@ def _check(legs: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
 
 
 def _touches(x: np.ndarray, y: np.ndarray, need: np.ndarray) -> np.ndarray:
-    """station_distance((x, y)) < need: the nearest of the boxes (rows here) is closer."""
+    """station_distance((x, y)) < need: the nearest of the boxes (rows here) is closer. Only the
+    points within `need` of the boxes' bounding box are measured box by box (most roll-out
+    poses are farther: a third of a planning step's time went on measuring them)."""
+    out = np.maximum(np.maximum(_ALL_X0 - x, x - _ALL_X1), np.maximum(_ALL_Y0 - y, y - _ALL_Y1))
+    close = out < need
+    n_close = np.count_nonzero(close)
+    if n_close == 0:
+        return close
+    if n_close < len(close) // 2:
+        rows = np.flatnonzero(close)
+        close[rows] = _touches_boxes(x[rows], y[rows], need[rows])
+        return close
+    return _touches_boxes(x, y, need)
+
+
+def _touches_boxes(x: np.ndarray, y: np.ndarray, need: np.ndarray) -> np.ndarray:
     dx = np.maximum(np.maximum(_BOX_X0 - x, x - _BOX_X1), 0.0)
     dy = np.maximum(np.maximum(_BOX_Y0 - y, y - _BOX_Y1), 0.0)
     gap = np.hypot(dx, dy)

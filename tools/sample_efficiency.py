@@ -97,7 +97,10 @@ def _figure(result: dict, path: Path) -> None:
         ax.scatter([p["samples"] for p in points], [100 * p[key] for p in points], s=10,
                    color=colour, alpha=0.5)  # fmt: skip
     ax.set_xscale("log")
-    ax.set_xlabel("expert-labelled training samples (demonstration runs: 250 ... 2000)")
+    ax.set_xlabel(
+        "expert-labelled training samples (demonstration runs: "
+        f"{curve[0]['runs']} ... {curve[-1]['runs']})"
+    )
     ax.set_ylabel("closed-loop success (%)")
     ax.set_ylim(0, 100)
     ax.set_title(f"Task 1 poly, the default CNN: {result['points'][0]['evaluation_runs']} runs "

@@ -20,7 +20,7 @@ from marxbot_mj.episode.runs import draw_runs  # noqa: E402
 from marxbot_mj.runner.backend import Simulator, backend_class  # noqa: E402
 from marxbot_mj.runner.batch import BatchRunner  # noqa: E402
 from marxbot_mj.runner.mujoco_backend import MujocoBatchBackend  # noqa: E402
-from marxbot_mj.runner.rollout import Rollout  # noqa: E402
+from marxbot_mj.runner.rollout import expert_commands  # noqa: E402
 from marxbot_mj.runner.warp_backend import WarpBackend  # noqa: E402
 from marxbot_mj.world import constants as C  # noqa: E402
 from marxbot_mj.world.scene import build_model, build_static_model  # noqa: E402
@@ -71,13 +71,7 @@ def test_open_loop_replay_agrees(scene):
     initial, goals = draw_runs(config.task, "uniform", 3, N)
     rows = np.arange(N)
     mj = MujocoBatchBackend(model, static, N, 1)
-    recorder = Rollout(mj, config)
-    recorder.start(rows, initial, goals, rows, 0)
-    commands = []
-    for _ in range(STEPS):
-        recorder.observe()
-        recorder.act(None)
-        commands.append(recorder.step_values["applied_command"].copy())
+    commands = expert_commands(mj, config, initial, goals, STEPS)
 
     wb = WarpBackend(model, static, N, DEVICE)
     mj.reset(rows, initial)

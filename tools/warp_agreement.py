@@ -35,7 +35,7 @@ def open_loop(runs: int, device: str) -> dict:
     from marxbot_mj.episode.rules import EpisodeConfig
     from marxbot_mj.episode.runs import draw_runs
     from marxbot_mj.runner.mujoco_backend import MujocoBatchBackend
-    from marxbot_mj.runner.rollout import Rollout
+    from marxbot_mj.runner.rollout import expert_commands
     from marxbot_mj.runner.warp_backend import WarpBackend
     from marxbot_mj.world.scene import build_model, build_static_model
 
@@ -45,13 +45,7 @@ def open_loop(runs: int, device: str) -> dict:
     initial, goals = draw_runs(config.task, "uniform", 3, runs)
     rows = np.arange(runs)
     mj = MujocoBatchBackend(model, static, runs, 1)
-    recorder = Rollout(mj, config)
-    recorder.start(rows, initial, goals, rows, 0)
-    commands = []
-    for _ in range(STEPS):
-        recorder.observe()
-        recorder.act(None)
-        commands.append(recorder.step_values["applied_command"].copy())
+    commands = expert_commands(mj, config, initial, goals, STEPS)
     wb = WarpBackend(model, static, runs, device)
     mj.reset(rows, initial)
     wb.reset(rows, initial)

@@ -188,6 +188,27 @@ class Rollout:
         }
 
 
+def expert_commands(
+    backend: SimulationBackend,
+    config: E.EpisodeConfig,
+    initial: np.ndarray,
+    goals: np.ndarray,
+    steps: int,
+) -> list[np.ndarray]:
+    """The (N, 2) commands applied at each of `steps` control steps while the episode's expert
+    drives runs 0 .. N - 1 from `initial` to `goals` on `backend` (run seed 0): the open-loop
+    command sequence with which two backends are compared from the same starts."""
+    rows = np.arange(len(initial))
+    recorder = Rollout(backend, config)
+    recorder.start(rows, initial, goals, rows, 0)
+    commands = []
+    for _ in range(steps):
+        recorder.observe()
+        recorder.act(None)
+        commands.append(recorder.step_values["applied_command"].copy())
+    return commands
+
+
 def _check_variant(backend: SimulationBackend, config: E.EpisodeConfig) -> np.ndarray | None:
     """The distractors' mocap ids in the backend's model (None without them); a model or a
     backend that cannot play the episode's station variant gets a ValueError saying why."""

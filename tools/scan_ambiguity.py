@@ -82,7 +82,8 @@ def _share(mask: np.ndarray, where: np.ndarray) -> dict:
     }
 
 
-def measure(path: Path, states: int, seed: int, tolerance: float) -> dict:
+def measure(path: Path, states: int, seed: int, tolerance: float, plot: list | None = None) -> dict:
+    """The dataset's twin shares per station; `plot` (a list) receives (poses, twin) of mono."""
     from marxbot_mj.data.dataset import Dataset
     from marxbot_mj.world import constants as C
 
@@ -103,6 +104,8 @@ def measure(path: Path, states: int, seed: int, tolerance: float) -> dict:
     for station in ("mono", "poly"):
         twin = twins(pose, station, tolerance)
         any_twin = twin.any(axis=1) & seen
+        if plot is not None and station == "mono":
+            plot.append((pose, any_twin, seen))
         entry = {"twin_fraction": float(any_twin.mean()),
                  "twin_fraction_by_turn": {f"{90 * q} deg": float((twin[:, q - 1] & seen).mean())
                                            for q in (1, 2, 3)},
@@ -123,6 +126,33 @@ def measure(path: Path, states: int, seed: int, tolerance: float) -> dict:
     return result
 
 
+def figure(name: str, pose: np.ndarray, twin: np.ndarray, seen: np.ndarray, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    from marxbot_mj.world.stations import BOXES
+
+    fig, ax = plt.subplots(figsize=(6.0, 6.0))
+    for mask, colour, label in ((seen & ~twin, "0.6", "the scan tells the pose"),
+                                (twin, "tab:red", "a turned pose gives the same ranges"),
+                                (~seen, "tab:blue", "the scan shows nothing")):  # fmt: skip
+        ax.scatter(pose[mask, 0], pose[mask, 1], s=2, color=colour, label=f"{label} "
+                   f"({100 * mask.mean():.0f} %)")  # fmt: skip
+    for x0, x1, y0, y1 in BOXES:
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="k"))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m), station frame (the opening faces +x)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"monochrome station, the {name} expert's states")
+    ax.legend(loc="upper right", markerscale=4, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", action="append", required=True, help="NAME=DATASET")
@@ -138,7 +168,11 @@ def main() -> int:
               "tolerance_m": args.tolerance, "datasets": {}}  # fmt: skip
     for item in args.data:
         name, _, path = item.partition("=")
-        record["datasets"][name] = measure(Path(path), args.states, args.seed, args.tolerance)
+        plot: list = []
+        record["datasets"][name] = measure(Path(path), args.states, args.seed, args.tolerance, plot)
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            figure(name, *plot[0], args.json.with_name(f"{args.json.stem}-{name}.png"))
     print(json.dumps(record, indent=2))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

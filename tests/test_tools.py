@@ -24,6 +24,8 @@ TOOLS = Path(__file__).resolve().parent.parent / "tools"
         "published.py",
         "substeps_study.py",
         "policy_families.py",
+        "scan_ambiguity.py",
+        "sample_efficiency.py",
     ],
 )
 def test_a_tool_answers_help(script):

@@ -41,7 +41,10 @@ class TrainCommand:
 
 @dataclass(frozen=True)
 class EvaluateCommand:
-    model: Path = field(metadata={"help": "a run folder written by `train` (or its checkpoint)"})
+    model: Path = field(
+        metadata={"help": "a run folder written by `train` (or its checkpoint); several joined "
+                  "by commas drive as one, the mean of their commands (an ensemble)"}
+    )  # fmt: skip
     out: Path = field(metadata={"help": "folder for the runs, metrics, figures and recordings"})
     threads: int = field(default=0, metadata={"help": "simulation threads; 0: all cores"})
     overwrite: bool = field(

@@ -101,13 +101,19 @@ def _evaluate(
     name: str | None,
     perturbations: Perturbations | None,
 ) -> dict[str, Any]:
+    from training.stages.mean_policy import MeanPolicy, ensemble_digest, member_paths
     from training.stages.policy import NetworkPolicy
 
+    members = member_paths(checkpoint)
     if str(checkpoint).endswith(".onnx"):  # an exported controller (docs/ONNX.md)
         from training.stages.onnx_policy import OnnxPolicy
 
         policy = OnnxPolicy(checkpoint)
         digest = policy.digest  # the .onnx file's SHA-256, 12 hex
+    elif len(members) > 1:  # an ensemble: --model A,B,C
+        policy = MeanPolicy.from_checkpoints(members)
+        digest = ensemble_digest([network_digest(p) for p in members])
+        name = name or f"{policy.name} {ModelConfig.from_dict(policy.info['model']).name}"
     else:
         policy = NetworkPolicy.from_checkpoint(checkpoint)
         digest = network_digest(checkpoint)

@@ -3,6 +3,8 @@ trained seeds' closed-loop evaluations, and the table of docs/results/policy-fam
 
     python tools/policy_families.py --runs logs/families --out docs/results/policy-families
     python tools/policy_families.py --table docs/results/policy-families   # print the table
+    python tools/policy_families.py --ensemble logs/families/ensemble-cnn-eval \
+        --out docs/results/policy-families   # an ensemble of one family's seeds
 
 `--runs` holds, per family F and training seed S, `F-seedS/` (the `marxbot-mj train` run),
 `F-seedS-eval/metrics.json` (`marxbot-mj evaluate` on the report seed) and `times.tsv` (family,
@@ -35,7 +37,7 @@ WEIGHTS = ROOT / "models" / "families"  # pretrained controllers live under mode
 KEYS = ("success_docking", "success_strict", "station_contact_fraction")
 
 
-def _latency(checkpoint: Path) -> dict[str, float]:
+def _latency(checkpoint: Path | list[Path]) -> dict[str, float]:
     import torch
 
     from marxbot_mj.data.dataset import Dataset
@@ -50,7 +52,12 @@ def _latency(checkpoint: Path) -> dict[str, float]:
                  Path(tmp) / "d", progress=False)  # fmt: skip
         steps = Dataset.open(Path(tmp) / "d").steps(keys=["scan_distance", "scan_colour"])
     row = len(steps["scan_distance"]) // 2
-    policy = NetworkPolicy.from_checkpoint(checkpoint)
+    if isinstance(checkpoint, list):  # an ensemble's members
+        from training.stages.mean_policy import MeanPolicy
+
+        policy = MeanPolicy.from_checkpoints(checkpoint)
+    else:
+        policy = NetworkPolicy.from_checkpoint(checkpoint)
     policy.reset(1)
 
     def observation(step: int) -> BatchObservation:
@@ -139,8 +146,41 @@ def family_record(runs: Path, family: str, times: dict, out: Path) -> dict:
     return record
 
 
+def ensemble_record(evaluation: Path, family: str) -> dict:
+    """The JSON of one ensemble: the mean command of `family`'s networks (their weights in
+    models/families/), evaluated in `evaluation` on the report seed; one measurement, so no
+    spread. Its training time and costs are its members' summed."""
+    from marxbot_mj.data.provenance import provenance
+    from training.stages.mean_policy import member_paths
+
+    metrics = json.loads((evaluation / "metrics.json").read_text())
+    members = [ROOT / p if not Path(p).is_absolute() else Path(p)
+               for p in member_paths(metrics["checkpoint"])]  # fmt: skip
+    kin = json.loads((ROOT / "docs/results/policy-families" /
+                      f"{family}-{TASK}-{STATION}.json").read_text())  # fmt: skip
+    by_weights = {r["weights"]: r for r in kin["seeds"]}
+    seeds = [by_weights[m.name] for m in members]
+    costs = [_costs(m) for m in members]
+    return {
+        "policy": f"ensemble of {len(members)} {family}",
+        "task": TASK, "station": STATION, "ensemble_of": [m.name for m in members],
+        **{k: metrics["learned"][k] for k in KEYS},
+        "spread": None,  # one ensemble of the family's seeds: no training-seed spread
+        "training_seconds": sum(r["training_seconds"] for r in seeds),
+        "decision_latency_batch1_one_thread": _latency(members),
+        "parameters": sum(c["parameters"] for c in costs),
+        "flops_per_decision": sum(c["flops_per_decision"] for c in costs),
+        "network": metrics["network"], "report_seed": metrics["config"]["seed"],
+        "runs": metrics["config"]["runs"], "expert": metrics["expert"]["success_docking"],
+        "evaluation_provenance": metrics["provenance"],
+        "provenance": provenance(),
+    }  # fmt: skip
+
+
 def _pct(record: dict, key: str) -> str:
-    """Mean (min–max over the training seeds), in %."""
+    """Mean (min–max over the training seeds), in %; an ensemble's one figure."""
+    if record["spread"] is None:
+        return f"{record[key]:.1%} (one ensemble)".replace("%", " %")
     s = record["spread"][key]
     return f"{record[key]:.1%} ({s['min']:.1%}–{s['max']:.1%})".replace("%", " %")
 
@@ -169,7 +209,17 @@ def main() -> int:
     parser.add_argument("--runs", type=Path, help="the trained and evaluated seeds")
     parser.add_argument("--out", type=Path, help="write one JSON per family here")
     parser.add_argument("--table", type=Path, help="print the table of this folder's JSON")
+    parser.add_argument("--ensemble", type=Path, help="an ensemble's evaluation (--model A,B,C "
+                        "of one family's weights): write its JSON into --out alone")  # fmt: skip
+    parser.add_argument("--family", default="cnn", help="the ensemble's members' family")
     args = parser.parse_args()
+    if args.ensemble and args.out:
+        record = ensemble_record(args.ensemble, args.family)
+        path = args.out / f"ensemble-{args.family}-{TASK}-{STATION}.json"
+        path.write_text(json.dumps(record, indent=2) + "\n")
+        print(f"wrote {path}")
+        print(table(args.out))
+        return 0
     if args.table:
         print(table(args.table))
         return 0

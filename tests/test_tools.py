@@ -25,6 +25,7 @@ TOOLS = Path(__file__).resolve().parent.parent / "tools"
         "substeps_study.py",
         "policy_families.py",
         "scan_ambiguity.py",
+        "expert_level.py",
         "sample_efficiency.py",
     ],
 )

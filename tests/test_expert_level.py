@@ -1,0 +1,36 @@
+"""docs/results/expert-level/: what was tried towards Task 1 at the expert's level. Its table is
+made from the committed development record (tools/expert_level.py), whose every row is an
+evaluation on development seed 4242, and the page claims no target it does not show."""
+
+import json
+from pathlib import Path
+
+import docquote
+
+FOLDER = Path(__file__).resolve().parents[1] / "docs" / "results" / "expert-level"
+
+
+def test_the_table_is_made_from_the_record():
+    record = json.loads((FOLDER / "development-4242.json").read_text())
+    page = (FOLDER / "README.md").read_text()
+    assert docquote.tool("expert_level").table(FOLDER / "development-4242.json") in page
+    assert record["role"] == "development"
+    assert all(record.get(k) for k in ("command", "commit", "cpu", "date"))
+    for entry in record["entries"]:
+        assert entry["evaluation_seed"] == 4242 and entry["evaluation_runs"] == 1000
+        assert entry["expert_strict"] == 1.0
+        made = entry["evaluation_provenance"]
+        assert all(made.get(k) for k in ("command", "commit", "cpu", "date"))
+        assert len(entry["training_seeds"]) == entry["networks"]
+
+
+def test_the_page_says_the_target_is_not_met_as_the_figures_show():
+    record = json.loads((FOLDER / "development-4242.json").read_text())
+    page = " ".join((FOLDER / "README.md").read_text().split())
+    assert max(e["success_strict"] for e in record["entries"]) < 0.95
+    assert "**Not met.**" in page
+    by_what = {e["what"]: e for e in record["entries"]}
+    ensemble = by_what["ensemble of the three (--model A,B,C)"]
+    members = [by_what[f"cnn, seed {s}"]["success_strict"] for s in (0, 1, 2)]
+    assert ensemble["success_strict"] > max(members)  # "more runs than its best member"
+    assert by_what["cnn on 4× the demonstrations"]["success_strict"] < min(members)

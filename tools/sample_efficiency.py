@@ -86,6 +86,7 @@ def _figure(result: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     curve, points = result["curve"], result["points"]
@@ -97,10 +98,10 @@ def _figure(result: dict, path: Path) -> None:
         ax.scatter([p["samples"] for p in points], [100 * p[key] for p in points], s=10,
                    color=colour, alpha=0.5)  # fmt: skip
     ax.set_xscale("log")
-    ax.set_xlabel(
-        "expert-labelled training samples (demonstration runs: "
-        f"{curve[0]['runs']} ... {curve[-1]['runs']})"
-    )
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xticks([c["samples"] for c in curve],
+                  [f"{c['runs']}\n{c['samples'] / 1000:.0f}k" for c in curve])  # fmt: skip
+    ax.set_xlabel("demonstration runs, and the expert-labelled samples trained on")
     ax.set_ylabel("closed-loop success (%)")
     ax.set_ylim(0, 100)
     ax.set_title(f"Task 1 poly, the default CNN: {result['points'][0]['evaluation_runs']} runs "

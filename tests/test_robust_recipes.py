@@ -77,3 +77,24 @@ def test_the_released_robust_controllers_are_seed_0_with_their_matrix(name):
     assert seed0["cells"]["clean"] == {
         k: matrix["cells"]["clean"]["learned"][k] for k in seed0["cells"]["clean"]
     }
+
+
+def test_the_expert_among_the_variants_and_the_released_controllers_there_are_their_records():
+    """docs/ROBUSTNESS.md's variant tables and figures come from the matrices: the robust
+    recipes' and the released controllers' variant cells (variants.json, on their report seed)."""
+    page = (ROOT / "docs" / "ROBUSTNESS.md").read_text()
+    assert _tool().expert_variants_table(FOLDER) in page
+    released = ROOT / "docs" / "results" / "release-2026-12-25"
+    poly = json.loads((released / "task1-poly" / "variants.json").read_text())
+    mono = json.loads((released / "task1-mono" / "variants.json").read_text())
+    assert poly["seed"] == mono["seed"] == 77001 and poly["runs"] == mono["runs"] == 100
+    assert "--seed 77001" in poly["provenance"]["command"]
+    docking = {c: round(100 * v["learned"]["success_docking"]) for c, v in poly["cells"].items()}
+    said = (
+        f"polychrome one docks in {docking['station_scale=0.9']} % of runs at scale 0.9, "
+        f"{docking['station_scale=1.1']} % at 1.1, {docking['station_palette=swapped']} % at "
+        f"the swapped palette and {docking['distractors=4']} % among 4 distractors"
+    )
+    assert said in " ".join(page.split())
+    palettes = [c for c in mono["cells"] if c.startswith("station_palette")]
+    assert all(mono["cells"][c]["learned"]["success_docking"] == 0 for c in palettes)

@@ -144,8 +144,16 @@ def _cell(record: dict, cell: str) -> str:
 
 
 def _released(station: str) -> dict:
-    """The released Task 1 controller's matrix at `station` (its own report seed)."""
-    return json.loads((RELEASED / f"task1-{station}" / "robustness.json").read_text())
+    """The released Task 1 controller's matrix at `station` (its own report seed), with the
+    world's variant cells measured apart on the same seed (variants.json) where there are."""
+    folder = RELEASED / f"task1-{station}"
+    matrix = json.loads((folder / "robustness.json").read_text())
+    if (folder / "variants.json").is_file():
+        variants = json.loads((folder / "variants.json").read_text())
+        if variants["seed"] != matrix["seed"] or variants["runs"] != matrix["runs"]:
+            raise ValueError(f"{folder}: variants.json was measured on other starts")
+        matrix["cells"] = {**variants["cells"], **matrix["cells"]}
+    return matrix
 
 
 def _before(matrix: dict, cell: str) -> str:
@@ -221,6 +229,33 @@ def development(runs: Path, names: list[str], out: Path) -> dict:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=2) + "\n")
     return record
+
+
+def expert_variants_table(folder: Path) -> str:
+    """The expert among the world's variants: docking / strict / contact (%) per variant cell,
+    from every matrix that measured it (the robust recipes' on their report seed, the released
+    controllers' variant cells on theirs); the expert drives the same starts for each seed of a
+    recipe, so a recipe's first seed stands for them."""
+    columns = []
+    for station in ("poly", "mono"):
+        recipe = json.loads((folder / f"task1-{station}-robust.json").read_text())
+        columns.append((f"Task 1 {station}, {recipe['runs_per_cell']} runs of seed "
+                        f"{recipe['report_seed']}", recipe["expert"]))  # fmt: skip
+        released = _released(station)
+        cells = {c: v["expert"] for c, v in released["cells"].items()}
+        columns.append((f"Task 1 {station}, {released['runs']} runs of seed "
+                        f"{released['seed']}", cells))  # fmt: skip
+    rows = ["| cell | " + " | ".join(name for name, _ in columns) + " |",
+            "|---|" + "---|" * len(columns)]  # fmt: skip
+    for cell in ("clean", *VARIANTS):
+        shown = []
+        for _, cells in columns:
+            e = cells.get(cell)
+            shown.append("–" if e is None else
+                         f"{100 * e['success_docking']:.1f} / {100 * e['success_strict']:.1f} / "
+                         f"{100 * e['station_contact_fraction']:.1f}")  # fmt: skip
+        rows.append(f"| {cell} | " + " | ".join(shown) + " |")
+    return "\n".join(rows)
 
 
 def development_table(path: Path) -> str:

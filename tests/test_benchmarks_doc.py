@@ -62,6 +62,7 @@ CHECKS = [
     (ER, 'Recorded by `⟨command|⟩` at commit ⟨commit|⟩ on ⟨cpu|⟩, ⟨date|⟩ ([`benchmarks/expert_rates.json`](benchmarks/expert_rates.json)), ⟨runs|d⟩ runs a round:'),
     (ER, '| 1 | ⟨control_steps_per_s/smooth/0|sp⟩ | ⟨control_steps_per_s/replanning/0|sp⟩ | ⟨replanning_over_smooth/0|.2f⟩ |'),
     (ER, '| 2 | ⟨control_steps_per_s/smooth/1|sp⟩ | ⟨control_steps_per_s/replanning/1|sp⟩ | ⟨replanning_over_smooth/1|.2f⟩ |'),
+    (ER, '| 3 | ⟨control_steps_per_s/smooth/2|sp⟩ | ⟨control_steps_per_s/replanning/2|sp⟩ | ⟨replanning_over_smooth/2|.2f⟩ |'),
     (ER, '| median | | | **⟨median_ratio|.2f⟩** |'),
     (SU, 'Recorded by `⟨provenance/command|⟩` at commit ⟨provenance/commit|⟩ on ⟨provenance/cpu|⟩, ⟨provenance/date|⟩:'),
     (SU, '| 10 | ⟨speed/10/generate_vs_10|.2f⟩× | ⟨speed/10/bare_vs_10|.2f⟩× | ⟨speed/10/generate_vs_bare|.2f⟩ | ⟨motion/10/summary/checks_passed|d⟩ of ⟨motion/10/summary/checks|d⟩ |'),

@@ -58,9 +58,10 @@ def preset_record(name: str, evaluations: list[Path]) -> dict:
     }  # fmt: skip
 
 
-def _pct(record: dict, key: str) -> str:
+def _pct(record: dict, key: str, digits: int = 1) -> str:
     low, high = record[f"{key}_min"], record[f"{key}_max"]
-    return f"{record[key]:.1%} ({low:.1%}–{high:.1%})".replace("%", " %")
+    f = f".{digits}%"
+    return f"{record[key]:{f}} ({low:{f}}–{high:{f}})".replace("%", " %")
 
 
 def table(folder: Path) -> str:
@@ -71,7 +72,7 @@ def table(folder: Path) -> str:
         expert = r["seeds"][0]
         rows.append(
             f"| {r['preset']} | {len(r['seeds'])} | {_pct(r, 'success_docking')} | "
-            f"{_pct(r, 'success_strict')} | {_pct(r, 'station_contact_fraction')} | "
+            f"{_pct(r, 'success_strict')} | {_pct(r, 'station_contact_fraction', 2)} | "
             f"{100 * expert['expert_docking']:.1f} % / {100 * expert['expert_strict']:.1f} % | "
             f"{r['runs']} of seed {r['report_seed']} | [{path.name}]({path.name}) |"
         )

@@ -26,6 +26,7 @@ TOOLS = Path(__file__).resolve().parent.parent / "tools"
         "policy_families.py",
         "scan_ambiguity.py",
         "expert_level.py",
+        "presets_rerun.py",
         "sample_efficiency.py",
     ],
 )

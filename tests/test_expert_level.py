@@ -34,3 +34,13 @@ def test_the_page_says_the_target_is_not_met_as_the_figures_show():
     members = [by_what[f"cnn, seed {s}"]["success_strict"] for s in (0, 1, 2)]
     assert ensemble["success_strict"] > max(members)  # "more runs than its best member"
     assert by_what["cnn on 4× the demonstrations"]["success_strict"] < min(members)
+
+
+def test_the_report_seed_figures_it_quotes_are_the_families_records():
+    families = FOLDER.parent / "policy-families"
+    ensemble = json.loads((families / "ensemble-cnn-fixed_goal-poly.json").read_text())
+    cnn = json.loads((families / "cnn-fixed_goal-poly.json").read_text())
+    low, high = cnn["spread"]["success_strict"]["min"], cnn["spread"]["success_strict"]["max"]
+    said = (f"the same ensemble gives {100 * ensemble['success_strict']:.1f} % against "
+            f"{100 * low:.1f}–{100 * high:.1f} %")  # fmt: skip
+    assert said in " ".join((FOLDER / "README.md").read_text().split())

@@ -113,6 +113,10 @@ def measure(path: Path, states: int, seed: int, tolerance: float, plot: list | N
                                  for lo, hi in BANDS},
                  "by_sector": {name: _share(any_twin, (bearing >= lo) & (bearing < hi))
                                for name, (lo, hi) in SECTORS.items()}}  # fmt: skip
+        if any_twin.any():  # how far the twins are, and how many rays they see
+            hits = np.sum(steps["scan_distance"][pick][any_twin] < C.SCAN_RANGE, axis=1)
+            entry["twin_radius_min_m"] = float(radius[any_twin].min())
+            entry["twin_hit_rays_max"] = int(hits.max())
         if any_twin.any():  # where the goal would be, in the robot frame, had a twin been true
             gaps = []
             for q in (1, 2, 3):

@@ -25,6 +25,9 @@ TEXT = (
     f"ambiguous.** ⟨{RING}/mono/goal_twin_fraction|%.0f⟩ % of the ring goals are twin poses",
     f"would be a median ⟨{RING}/mono/goal_gap_median_m|.2f⟩ m away in the robot's frame",
     f"⟨{FIXED}/mono/twin_fraction|%.0f⟩ % of its states are twins too",
+    f"twins are states ⟨{RING}/poly/twin_radius_min_m|.2f⟩ m or more away where at most "
+    f"⟨{RING}/poly/twin_hit_rays_max|d⟩ rays reach the station; the monochrome ones are as near as "
+    f"⟨{RING}/mono/twin_radius_min_m|.2f⟩ m, seeing up to ⟨{RING}/mono/twin_hit_rays_max|d⟩ rays",
 )
 
 

@@ -31,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 BANDS = ((0.0, 0.6), (0.6, 1.2), (1.2, 9.9))  # m from the square's centre
 SECTORS = {"front": (0, 45), "side": (45, 135), "back": (135, 181)}  # |bearing| from the axis
+MEMORY_RUNS = 300  # whole runs looked at for what an earlier scan could tell
 
 
 def square_centre() -> np.ndarray:
@@ -82,6 +83,30 @@ def _share(mask: np.ndarray, where: np.ndarray) -> dict:
     }
 
 
+def memory(data, tolerance: float, runs: int) -> dict:
+    """Whether a memory could tell the twins apart on the monochrome station: over the first
+    `runs` runs, every step, the twin states whose run showed a telling scan (one that sees the
+    station and has no twin) at an earlier step, and the runs that end at a twin pose."""
+    from marxbot_mj.world import constants as C
+
+    twin_after, twins_all, end_twin, end_told = 0, 0, 0, 0
+    for run in range(min(runs, data.num_runs)):
+        steps = data.run(run, ["robot_pose", "scan_distance"])
+        seen = np.any(steps["scan_distance"] < C.SCAN_RANGE, axis=1)
+        twin = twins(steps["robot_pose"], "mono", tolerance).any(axis=1) & seen
+        telling = seen & ~twin
+        told_before = np.concatenate([[False], np.cumsum(telling)[:-1] > 0])
+        twins_all += int(twin.sum())
+        twin_after += int((twin & told_before).sum())
+        if twin[-1]:
+            end_twin += 1
+            end_told += int(told_before[-1])
+    return {"runs": min(runs, data.num_runs), "twin_states": twins_all,
+            "twin_states_after_a_telling_scan": twin_after / max(twins_all, 1),
+            "runs_ending_at_a_twin": end_twin,
+            "of_them_after_a_telling_scan": end_told / max(end_twin, 1)}  # fmt: skip
+
+
 def measure(path: Path, states: int, seed: int, tolerance: float, plot: list | None = None) -> dict:
     """The dataset's twin shares per station; `plot` (a list) receives (poses, twin) of mono."""
     from marxbot_mj.data.dataset import Dataset
@@ -127,6 +152,7 @@ def measure(path: Path, states: int, seed: int, tolerance: float, plot: list | N
         goals = np.asarray(data.runs["goal_pose"])  # a robot standing at its run's goal
         entry["goal_twin_fraction"] = float(twins(goals, station, tolerance).any(axis=1).mean())
         result["stations"][station] = entry
+    result["stations"]["mono"]["memory"] = memory(data, tolerance, MEMORY_RUNS)
     return result
 
 

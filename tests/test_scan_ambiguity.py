@@ -28,6 +28,10 @@ TEXT = (
     f"twins are states ⟨{RING}/poly/twin_radius_min_m|.2f⟩ m or more away where at most "
     f"⟨{RING}/poly/twin_hit_rays_max|d⟩ rays reach the station; the monochrome ones are as near as "
     f"⟨{RING}/mono/twin_radius_min_m|.2f⟩ m, seeing up to ⟨{RING}/mono/twin_hit_rays_max|d⟩ rays",
+    f"Over the first ⟨{RING}/mono/memory/runs|d⟩ Task 2 runs, every step: only "
+    f"⟨{RING}/mono/memory/twin_states_after_a_telling_scan|%.0f⟩ % of the monochrome twin states",
+    f"of the ⟨{RING}/mono/memory/runs_ending_at_a_twin|d⟩ runs that end at a twin pose, "
+    f"⟨{RING}/mono/memory/of_them_after_a_telling_scan|%.0f⟩ % had seen such a scan",
 )
 
 

@@ -2,6 +2,7 @@
 (docs/ONNX.md): one thread each, 1000 decisions after 100 of warm-up, on a real scan.
 
     python tools/onnx_latency.py --json docs/onnx/latency.json
+    python tools/onnx_latency.py --cards docs/onnx/latency.json   # each card's "## Cost" section
 
 Two measures per runtime: `raw_batch1`, one row through the network (torch: scan_features, the
 forward pass and the clamp, as NetworkPolicy does them; onnxruntime: the exported graph, which
@@ -39,8 +40,76 @@ from training.net.build import forward_macs, parameter_count  # noqa: E402
 from training.stages.onnx_policy import OnnxPolicy, export_policy  # noqa: E402
 from training.stages.policy import NetworkPolicy  # noqa: E402
 
-MODELS = {"task1-poly": "fixed_goal", "task2-poly": "ring_goal"}
 WARMUP, DECISIONS = 100, 1000
+CARD_BEFORE = "## Data and training"  # the card section the cost section goes before
+
+
+def released() -> list[str]:
+    """The released controllers: every folder of models/ that holds a checkpoint."""
+    return sorted(p.parent.name for p in (ROOT / "models").glob("*/checkpoint.safetensors"))
+
+
+def cost_table(record: dict) -> str:
+    rows = ["| model | parameters | MACs per pass | MACs per decision | FLOPs per decision |",
+            "|---|---|---|---|---|"]  # fmt: skip
+    for name, m in record["models"].items():
+        flops = m["flops_per_decision"] / 1e6
+        rows.append(f"| `models/{name}` | {m['parameters']:,} | {m['macs_per_pass']:,} | "
+                    f"{m['macs_per_decision']:,} | {flops:.3g} M |")  # fmt: skip
+    return "\n".join(rows)
+
+
+def _ms(value: float) -> str:
+    return f"{value:.3g} ms"
+
+
+def latency_table(record: dict) -> str:
+    rows = ["| model | runtime | batch 1 p50 | batch 1 p99 | policy call p50 | policy call p99 |",
+            "|---|---|---|---|---|---|"]  # fmt: skip
+    for name, m in record["models"].items():
+        for runtime in ("torch", "onnxruntime"):
+            raw, call = m[runtime]["raw_batch1"], m[runtime]["policy_call"]
+            rows.append(f"| {name} | {runtime} | {_ms(raw['p50_ms'])} | {_ms(raw['p99_ms'])} | "
+                        f"{_ms(call['p50_ms'])} | {_ms(call['p99_ms'])} |")  # fmt: skip
+    return "\n".join(rows)
+
+
+def card_section(record: dict, name: str) -> str:
+    """A released controller's card section: its size and cost per decision and its latency,
+    from the committed measurement."""
+    m = record["models"][name]
+    lines = [
+        "## Cost",
+        "",
+        f"{m['parameters']:,} parameters; {m['flops_per_decision'] / 1e6:.3g} M FLOPs per "
+        f"decision ({m['macs_per_decision']:,} multiply-accumulates). Decision latency on one "
+        f"thread, p50 / p99 (`{record['command']}`, {record['cpu']}, {record['date'][:10]}, "
+        f"commit {record['commit']}; docs/ONNX.md); the runner pads a decision to one 64-row "
+        "chunk:",
+        "",
+        "| runtime | one row through the network | one run's decision through the policy |",
+        "|---|---|---|",
+    ]
+    for runtime in ("torch", "onnxruntime"):
+        raw, call = m[runtime]["raw_batch1"], m[runtime]["policy_call"]
+        lines.append(f"| {runtime} | {_ms(raw['p50_ms'])} / {_ms(raw['p99_ms'])} | "
+                     f"{_ms(call['p50_ms'])} / {_ms(call['p99_ms'])} |")  # fmt: skip
+    return "\n".join(lines) + "\n\n"
+
+
+def write_cards(record: dict) -> None:
+    for name in record["models"]:
+        card_path = ROOT / "models" / name / "README.md"
+        card = card_path.read_text()
+        section = card_section(record, name)
+        if "\n## Cost\n" in card:  # replace the earlier one
+            start = card.index("\n## Cost\n") + 1
+            end = card.index("\n## ", start + 1) + 1
+            card = card[:start] + section + card[end:]
+        else:
+            at = card.index(CARD_BEFORE)
+            card = card[:at] + section + card[at:]
+        card_path.write_text(card)
 
 
 def cpu_name() -> str:
@@ -99,7 +168,11 @@ def costs(policy: NetworkPolicy) -> dict[str, int]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", type=Path, help="write the figures here")
+    parser.add_argument("--cards", type=Path, help="a record: write its figures into the cards")
     args = parser.parse_args()
+    if args.cards:
+        write_cards(json.loads(args.cards.read_text()))
+        return 0
     torch.set_num_threads(1)
     result = {
         "command": "python tools/onnx_latency.py" + (f" --json {args.json}" if args.json else ""),
@@ -116,10 +189,12 @@ def main() -> int:
         "models": {},
     }
     with tempfile.TemporaryDirectory() as tmp:
-        for name, task in MODELS.items():
+        for name in released():
+            network = NetworkPolicy.from_checkpoint(ROOT / "models" / name)
+            trained = network.info["dataset"]
+            episode = EpisodeConfig(task=trained["task"], station=trained["station"])
             data = Path(tmp) / name
-            generate(GenerateConfig(EpisodeConfig(task=task, station="poly"), runs=1, seed=5),
-                     data, progress=False)  # fmt: skip
+            generate(GenerateConfig(episode, runs=1, seed=5), data, progress=False)
             steps = Dataset.open(data).steps(keys=["scan_distance", "scan_colour", "goal_pose"])
             row = len(steps["scan_distance"]) // 2  # a scan from mid-run
             obs = SimpleNamespace(
@@ -127,7 +202,6 @@ def main() -> int:
                 scan_colour=steps["scan_colour"][row : row + 1],
                 goal=goal_features(steps["goal_pose"][row : row + 1]),
             )
-            network = NetworkPolicy.from_checkpoint(ROOT / "models" / name)
             onnx_file = export_policy(ROOT / "models" / name, Path(tmp) / f"{name}.onnx")["out"]
             exported = OnnxPolicy(onnx_file)
             feed = {"scan_distance": obs.scan_distance, "scan_colour": obs.scan_colour,
@@ -152,6 +226,13 @@ def main() -> int:
         args.json.write_text(text)
     print(text)
     return 0
+
+
+def speedup(record: dict) -> tuple[float, float]:
+    """The range over the models of torch's batch-1 p50 over onnxruntime's."""
+    ratios = [m["torch"]["raw_batch1"]["p50_ms"] / m["onnxruntime"]["raw_batch1"]["p50_ms"]
+              for m in record["models"].values()]  # fmt: skip
+    return min(ratios), max(ratios)
 
 
 if __name__ == "__main__":

@@ -194,6 +194,12 @@ def test_the_cli_exports_and_refuses(tmp_path, capsys):
     assert main(["export-policy", "models/task1-poly", "--out", str(tmp_path / "x.pt")]) == 2
 
 
+def _latency_tool():
+    import docquote
+
+    return docquote.tool("onnx_latency")
+
+
 def test_the_latency_quoted_is_its_committed_record():
     import json
     import subprocess
@@ -206,10 +212,27 @@ def test_the_latency_quoted_is_its_committed_record():
     assert {"command", "commit", "cpu", "date", "models"} <= set(record)
     assert record["command"] in text and record["commit"] in text and record["date"][:10] in text
     assert f"`{record['cpu']}`" in text
-    for name, row in record["models"].items():
-        assert f"{row['parameters']:,}" in text, name
+    tool = _latency_tool()
+    assert tool.cost_table(record) in text and tool.latency_table(record) in text
+    low, high = tool.speedup(record)
+    assert f"onnxruntime is about {low:.0f}–{high:.0f}× faster" in " ".join(text.split())
+    assert set(record["models"]) == set(tool.released())  # every released controller
     done = subprocess.run(
         [sys.executable, str(root / "tools/onnx_latency.py"), "--help"],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 0 and "usage:" in done.stdout, done.stderr
+
+
+def test_each_card_gives_its_cost_and_latency_from_the_record():
+    """Every released controller's card has the cost section the record makes for it (the
+    expert-level and robustness issues ask each card for its latency, parameters and FLOPs)."""
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    record = json.loads((root / "docs/onnx/latency.json").read_text())
+    tool = _latency_tool()
+    for name in tool.released():
+        card = (root / "models" / name / "README.md").read_text()
+        assert tool.card_section(record, name) in card, name

@@ -33,7 +33,13 @@ def test_the_page_says_the_target_is_not_met_as_the_figures_show():
     ensemble = by_what["ensemble of the three (--model A,B,C)"]
     members = [by_what[f"cnn, seed {s}"]["success_strict"] for s in (0, 1, 2)]
     assert ensemble["success_strict"] > max(members)  # "more runs than its best member"
-    assert by_what["cnn on 4× the demonstrations"]["success_strict"] < min(members)
+    more = [by_what[f"cnn on 4× the demonstrations, seed {s}"] for s in (0, 1, 2)]
+    assert min(e["success_docking"] for e in more) >= 0.995  # docking at the target
+    assert min(e["success_strict"] for e in more) < min(members) < max(members)
+    assert max(e["success_strict"] for e in more) < 0.95  # "not there"
+    assert ensemble["success_strict"] > max(members)
+    big = by_what["ensemble of those three"]["success_strict"]
+    assert sum(e["success_strict"] for e in more) / 3 < big < max(e["success_strict"] for e in more)
 
 
 def test_the_report_seed_figures_it_quotes_are_the_families_records():

@@ -142,7 +142,7 @@ def measure(path: Path, states: int, seed: int, tolerance: float, plot: list | N
             hits = np.sum(steps["scan_distance"][pick][any_twin] < C.SCAN_RANGE, axis=1)
             entry["twin_radius_min_m"] = float(radius[any_twin].min())
             entry["twin_hit_rays_max"] = int(hits.max())
-        if any_twin.any():  # where the goal would be, in the robot frame, had a twin been true
+            # where the goal would be, in the robot frame, had a twin been true
             gaps = []
             for q in (1, 2, 3):
                 other = _goal_in_robot_frame(turned(pose, q, square_centre()), goal)

@@ -201,7 +201,7 @@ def _release(command: ReleaseCommand) -> int:
     from marxbot_mj.episode.rules import EpisodeConfig
     from marxbot_mj.episode.runs import GenerateConfig
     from training.net.checkpoint import load_checkpoint
-    from training.stages.release import release
+    from training.stages.release import episode_of, release
 
     info = load_checkpoint(command.train).info
     metrics = json.loads((command.eval / "metrics.json").read_text())
@@ -230,8 +230,7 @@ def _release(command: ReleaseCommand) -> int:
             run_set = {k: made[k] for k in ("runs", "seed", "initial_poses", "goal") if k in made}
             if "goal" in run_set:
                 run_set["goal"] = tuple(run_set["goal"])
-            fields = {k: made[k] for k in EpisodeConfig.__dataclass_fields__ if k in made}
-            data = GenerateConfig(EpisodeConfig(**fields), **run_set)
+            data = GenerateConfig(EpisodeConfig(**episode_of(made)), **run_set)
             build.append(" ".join(["marxbot-mj generate", *flags_of(data, keep=("task", "station")),
                                    f"--out {folder}"]))  # fmt: skip
         train_flags = flags_of(train, keep=("arch",))

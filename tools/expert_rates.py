@@ -7,7 +7,6 @@ ring-goal starts (the speed issue's measure), rounds interleaved so both see the
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
@@ -38,10 +37,9 @@ def main() -> int:
     record = {**provenance(), "runs": args.runs, "control_steps_per_s": rates,
               "replanning_over_smooth": ratios,
               "median_ratio": statistics.median(ratios)}  # fmt: skip
-    print(json.dumps(record, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(record, indent=2) + "\n")
+    from marxbot_mj.data.output import publish_record
+
+    publish_record(record, args.json)
     return 0
 
 

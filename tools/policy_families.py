@@ -96,13 +96,9 @@ def _weights(run: Path, out: Path) -> dict[str, str]:
     `out`, so that the next comparison is an evaluation; returns its path and SHA-256."""
     import hashlib
 
-    from training.net.checkpoint import load_checkpoint, save_checkpoint
-    from training.stages.release import KEEP_INFO
+    from training.stages.release import save_best_weights
 
-    checkpoint = load_checkpoint(run)
-    info = {k: checkpoint.info[k] for k in KEEP_INFO if k in checkpoint.info}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out, info, checkpoint.model)
+    save_best_weights(run, out)
     return {"weights": out.name, "weights_sha256": hashlib.sha256(out.read_bytes()).hexdigest()}
 
 

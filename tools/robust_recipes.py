@@ -76,18 +76,12 @@ def _weights(run: Path, recipe: str, seed: int) -> Path:
     """Where the seed's best weights are kept: seed 0's in its release (models/RECIPE, by the
     rule in SEEDS.md), the others' alone (~1 MB, no optimiser state, as a release keeps them)
     in models/robust/."""
-    from training.net.checkpoint import load_checkpoint, save_checkpoint
-    from training.stages.release import KEEP_INFO
+    from training.stages.release import save_best_weights
 
     released = ROOT / "models" / recipe / "checkpoint.safetensors"
     if seed == 0 and released.is_file():
         return released
-    checkpoint = load_checkpoint(run)
-    info = {k: checkpoint.info[k] for k in KEEP_INFO if k in checkpoint.info}
-    out = WEIGHTS / f"{recipe}-seed{seed}.safetensors"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out, info, checkpoint.model)
-    return out
+    return save_best_weights(run, WEIGHTS / f"{recipe}-seed{seed}.safetensors")
 
 
 def recipe_record(runs: Path, recipe: str, out: Path) -> dict:

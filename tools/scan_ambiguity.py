@@ -20,7 +20,6 @@ of the runs' goals are themselves twin poses (where a run must end).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -203,10 +202,9 @@ def main() -> int:
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             figure(name, *plot[0], args.json.with_name(f"{args.json.stem}-{name}.png"))
-    print(json.dumps(record, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(record, indent=2) + "\n")
+    from marxbot_mj.data.output import publish_record
+
+    publish_record(record, args.json)
     return 0
 
 

@@ -11,7 +11,6 @@ training does next); prints the medians and writes them with the command, commit
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
@@ -56,10 +55,9 @@ def main() -> int:
         "read_every_step_s": read,
         "verify_cost_s": round(verified - layout, 3),
     }
-    print(json.dumps(record, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(record, indent=2) + "\n")
+    from marxbot_mj.data.output import publish_record
+
+    publish_record(record, args.json)
     return 0
 
 

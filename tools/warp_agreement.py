@@ -18,7 +18,6 @@ Writes them with the command, commit, CPU, date and the packages' versions.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -116,10 +115,9 @@ def main() -> int:
         "open_loop": open_loop(args.open_runs, args.device),
         "closed_loop": closed_loop(args.closed_runs, args.device),
     }
-    print(json.dumps(record, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(record, indent=2) + "\n")
+    from marxbot_mj.data.output import publish_record
+
+    publish_record(record, args.json)
     return 0
 
 

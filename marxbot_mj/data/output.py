@@ -216,6 +216,15 @@ def write_json_atomic(path: Path, value: Any) -> None:
     os.replace(tmp, path)
 
 
+def publish_record(record: dict, path: Path | None) -> None:
+    """A measurement tool's record: printed, and written to `path` where given (atomically, as
+    the JSON committed beside a published figure)."""
+    print(json.dumps(record, indent=2))
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(path, record)
+
+
 class Output:
     """A claimed output folder: locked, its manifest written; `finish` records what it holds."""
 

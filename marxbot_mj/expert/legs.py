@@ -131,7 +131,7 @@ def _check(legs: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
 def _touches(x: np.ndarray, y: np.ndarray, need: np.ndarray) -> np.ndarray:
     """station_distance((x, y)) < need: the nearest of the boxes (rows here) is closer. Only the
     points within `need` of the boxes' bounding box are measured box by box (most roll-out
-    poses are farther: a third of a planning step's time went on measuring them)."""
+    poses are farther, and the box-by-box test was a large part of the planner's bound)."""
     out = np.maximum(np.maximum(_ALL_X0 - x, x - _ALL_X1), np.maximum(_ALL_Y0 - y, y - _ALL_Y1))
     close = out < need
     n_close = np.count_nonzero(close)

@@ -45,7 +45,6 @@ class MeanPolicy:
         self.members, self.paths = members, paths
         self.info: dict[str, Any] = members[0].info
         self.is_goal_conditioned = members[0].is_goal_conditioned
-        self.history = max(m.history for m in members)
 
     @classmethod
     def from_checkpoints(cls, paths: list[Path]) -> MeanPolicy:

@@ -61,7 +61,7 @@ def release(
     others = [json.loads(Path(p).read_text()) for p in seed_metrics or []]
     seeds = _seed_table([found, *others]) if others else ""  # checked before anything is written
     history = checkpoint.info.get("history", [])
-    info = {k: checkpoint.info[k] for k in KEEP_INFO if k in checkpoint.info}
+    info = kept_info(checkpoint.info)
     info["history"] = [{k: h[k] for k in ("epoch", "val_loss") if k in h} for h in history]
     card = _card(name, out, checkpoint.info, found, reproduce, notes or [], datasets=datasets)
     if seeds:
@@ -148,7 +148,7 @@ def _card(
         f"{len(data['paths']) - 1} round{'s' * (len(data['paths']) > 2)} (data aggregated from "
         f"{len(data['paths'])} datasets)"
     )  # fmt: skip
-    made = [f"{_runs({'config': d})} of the episode {json.dumps(_episode(d))}"
+    made = [f"{_runs({'config': d})} of the episode {json.dumps(episode_of(d))}"
             for d in datasets] if together else [f"{_runs(data)} of the episode "
                                                  f"{json.dumps(episode)}"]  # fmt: skip
     lines = [
@@ -222,7 +222,21 @@ def _seed_table(seeds: list[dict]) -> str:
     ])  # fmt: skip
 
 
-def _episode(config: dict) -> dict:
+def kept_info(info: dict) -> dict:
+    """What a release keeps of a checkpoint's info: no optimiser state, no run history."""
+    return {k: info[k] for k in KEEP_INFO if k in info}
+
+
+def save_best_weights(run: str | Path, out: Path) -> Path:
+    """The run's best weights alone at `out` (~1 MB), with the info a release keeps: what the
+    research records under models/ commit behind their figures."""
+    checkpoint = load_checkpoint(run)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(out, kept_info(checkpoint.info), checkpoint.model)
+    return out
+
+
+def episode_of(config: dict) -> dict:
     """A dataset record's episode (what `train` records as the run's episode)."""
     from marxbot_mj.episode.rules import EpisodeConfig
 
